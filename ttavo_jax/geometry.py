@@ -1,0 +1,143 @@
+"""Planar geometry: angle wrapping, frames, obstacle domains, point–ellipse distance.
+
+SPEC §1-§2. Every function is written for one point / one ellipse and broadcasts over
+leading axes; batch with ``jax.vmap`` outside.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+SQRT3 = 3.0**0.5
+
+
+def wrap(angle: ArrayLike) -> jax.Array:
+    """Map angles (rad) to (−π, π] (SPEC §1)."""
+    angle = jnp.asarray(angle)
+    wrapped = jnp.remainder(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
+    return jnp.where(wrapped == -jnp.pi, jnp.pi, wrapped)
+
+
+def unit(angle: ArrayLike) -> jax.Array:
+    """(…, 2) unit vector (cos ψ, sin ψ) of a heading ψ (rad)."""
+    angle = jnp.asarray(angle)
+    return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+
+
+def to_body(vec: ArrayLike, heading: ArrayLike) -> jax.Array:
+    """Rotate inertial (…, 2) vectors into a frame with x along ``heading`` (R(ψ)ᵀ v)."""
+    vec = jnp.asarray(vec)
+    c, s = jnp.cos(heading), jnp.sin(heading)
+    c, s = jnp.asarray(c)[..., None], jnp.asarray(s)[..., None]
+    x, y = vec[..., 0:1], vec[..., 1:2]
+    return jnp.concatenate([c * x + s * y, -s * x + c * y], axis=-1)
+
+
+def safe_norm(vec: ArrayLike, axis: int = -1) -> jax.Array:
+    """Euclidean norm with a finite gradient at zero (double-where trick)."""
+    vec = jnp.asarray(vec)
+    sq = jnp.sum(vec * vec, axis=axis)
+    nonzero = sq > 0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
+
+
+def obstacle_semi_axes(
+    length: ArrayLike, beam: ArrayLike
+) -> tuple[jax.Array, jax.Array]:
+    """Semi-axes (a, b) in m of the obstacle planar domain D_obs (eq. obs_domain).
+
+    The maximal horizontal cross-section of the minimum-volume ellipsoid enclosing the
+    L × B × D cuboid: a = √3·L/2 along the heading, b = √3·B/2 across it.
+    """
+    return SQRT3 * jnp.asarray(length) / 2, SQRT3 * jnp.asarray(beam) / 2
+
+
+def ellipse_closest_point(
+    point: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+) -> tuple[jax.Array, jax.Array]:
+    """Signed distance and closest boundary point of an axis-aligned ellipse.
+
+    The ellipse is x²/a² + y²/b² ≤ 1, centred at the origin. The foot point of
+    ``point`` is x_i = e_i² y_i / (t + e_i²) with t the root of
+    Σ (e_i y_i / (t + e_i²))² = 1 (Eberly). We solve for u = t + minor² > 0 so that the
+    minor-axis coordinate b²·y/u keeps full relative precision, by Newton's method from
+    u₀ = max(major·|y₀| − (major² − minor²), minor·|y₁|), where the function is ≥ 0:
+    being convex and decreasing, Newton converges monotonically from there. The one
+    case the root formula does not cover (on the major axis, inside, where the foot
+    point leaves the axis) is closed-form.
+
+    Args:
+        point: (…, 2) m, point in the ellipse frame.
+        a, b: (…) m, semi-axes along x and y (any order, > 0).
+        iterations: Newton steps (static). 30 reaches float64 round-off for aspect
+            ratios up to 10⁴ (tests/test_geometry.py).
+
+    Returns:
+        (signed distance (…) m, negative inside; closest boundary point (…, 2) m).
+    """
+    point = jnp.asarray(point)
+    a, b = jnp.asarray(a), jnp.asarray(b)
+    swap = b > a
+    major, minor = jnp.maximum(a, b), jnp.minimum(a, b)
+    p0 = jnp.where(swap, point[..., 1], point[..., 0])
+    p1 = jnp.where(swap, point[..., 0], point[..., 1])
+    y0, y1 = jnp.abs(p0), jnp.abs(p1)
+    c = major * major - minor * minor
+
+    on_axis = y1 <= 0
+    # Root formula (y1 > 0, or y1 = 0 with the foot point on the axis).
+    u = jnp.maximum(major * y0 - c, minor * y1)
+    u_ok = u > 0
+    u = jnp.where(u_ok, u, 1.0)
+    y1s = jnp.where(u_ok, y1, 0.0)
+    for _ in range(iterations):
+        g0 = major * y0 / (u + c)
+        g1 = minor * y1s / u
+        f = g0 * g0 + g1 * g1 - 1.0
+        df = -2.0 * (g0 * g0 / (u + c) + g1 * g1 / u)
+        df = jnp.where(df < 0, df, -1.0)
+        u = jnp.maximum(u - f / df, u * 0.5)
+    x0 = major * major * y0 / (u + c)
+    x1 = minor * minor * y1s / u
+    # Closed form: on the major axis, inside, |y0| < c/major → the foot leaves the axis.
+    c_safe = jnp.where(c > 0, c, 1.0)
+    ax0 = jnp.where(c > 0, major * major * y0 / c_safe, 0.0)
+    ax0 = jnp.minimum(ax0, major)
+    ax1 = minor * jnp.sqrt(jnp.maximum(1.0 - (ax0 / major) ** 2, 0.0))
+    use_axis = on_axis & ~u_ok
+    x0 = jnp.where(use_axis, ax0, x0)
+    x1 = jnp.where(use_axis, ax1, x1)
+
+    dist = safe_norm(jnp.stack([y0 - x0, y1 - x1], axis=-1))
+    inside = (y0 / major) ** 2 + (y1 / minor) ** 2 < 1.0
+    signed = jnp.where(inside, -dist, dist)
+    foot0 = jnp.where(p0 < 0, -x0, x0)
+    foot1 = jnp.where(p1 < 0, -x1, x1)
+    foot = jnp.stack([jnp.where(swap, foot1, foot0), jnp.where(swap, foot0, foot1)], -1)
+    return signed, foot
+
+
+def ellipse_signed_distance(
+    point: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+) -> jax.Array:
+    """Signed distance (…) m from ``point`` (…, 2) to the ellipse x²/a² + y²/b² ≤ 1.
+
+    Negative inside. See :func:`ellipse_closest_point` (SPEC §2, metrics).
+    """
+    return ellipse_closest_point(point, a, b, iterations)[0]
+
+
+def obstacle_signed_distance(
+    point_xy: ArrayLike,
+    obstacle_xy: ArrayLike,
+    obstacle_heading: ArrayLike,
+    length: ArrayLike,
+    beam: ArrayLike,
+    iterations: int = 30,
+) -> jax.Array:
+    """Signed distance (…) m from ``point_xy`` to the obstacle planar domain D_obs."""
+    a, b = obstacle_semi_axes(length, beam)
+    rel = to_body(jnp.asarray(point_xy) - jnp.asarray(obstacle_xy), obstacle_heading)
+    return ellipse_signed_distance(rel, a, b, iterations)

@@ -1,0 +1,181 @@
+"""Finite-horizon velocity obstacle against D_obs ⊕ B(r_disc) (eq. vo, SPEC §2).
+
+A candidate v is forbidden by obstacle i iff the relative segment
+r(τ) = r0 + τ(v − v_obs), τ ∈ [0, T_h], comes within r_disc of the ellipse D_obs. The
+clearance min_τ dist(r(τ), D_obs) − r_disc is computed per candidate in closed form,
+except for one point–ellipse distance at the horizon end-point:
+
+* does the segment enter the ellipse? In the ellipse's normalised frame the segment is
+  q0 + τ q1 and min_τ |q0 + τ q1| is a clamped quadratic (exact);
+* otherwise dist(r(τ), D_obs) is convex in τ. Its unconstrained minimiser on the line
+  is the foot of the tangent point x* = ±(a² n_x, b² n_y)/h(n) whose normal n is
+  perpendicular to the line, with distance |n·r0| − h(n), h(n) = √(a²n_x² + b²n_y²)
+  the support function (exact). If that foot is outside [0, T_h] the minimum is at an
+  end-point: τ = 0 (one distance per obstacle) or τ = T_h (Newton, one per candidate).
+
+A candidate is marked forbidden when its clearance is ≤ ``Config.vo_margin`` (0.01 m),
+inside the SPEC §2 band, so the end-point's Newton round-off cannot flip a decision
+outside the band. If r0 is already inside D̄ every candidate is forbidden (the τ = 0
+term).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from ttavo_jax.geometry import (
+    ellipse_signed_distance,
+    obstacle_semi_axes,
+    safe_norm,
+    to_body,
+    unit,
+)
+from ttavo_jax.types import Config, Obstacles, Params
+
+
+def segment_clearance(
+    r0: ArrayLike,
+    rel_velocity: ArrayLike,
+    horizon: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    radius: ArrayLike,
+    sd0: ArrayLike,
+    iterations: int = 8,
+) -> jax.Array:
+    """Minimum clearance of the relative segment from the expanded domain D̄.
+
+    Args:
+        r0: (2,) m, p_USV,xy − p_obs,xy in the obstacle frame.
+        rel_velocity: (…, 2) m/s, v − v_obs in the obstacle frame.
+        horizon: () s, T_h.
+        a, b: () m, semi-axes of D_obs.
+        radius: () m, r_disc of the Minkowski-summed disc.
+        sd0: () m, signed distance of r0 to D_obs (computed once per obstacle).
+        iterations: Newton steps for the end-point distance (static).
+
+    Returns:
+        (…) m, min_{τ∈[0,T_h]} dist(r(τ), D_obs) − radius, exact whenever the segment
+        stays outside D_obs; when it enters D_obs a negative upper bound
+        (ρ_min − 1)·min(a, b) − radius, where ρ_min < 1 is its minimum normalised radius.
+    """
+    r0 = jnp.asarray(r0)
+    w = jnp.asarray(rel_velocity)
+    ab = jnp.stack([a, b])
+    q0 = r0 / ab
+    q1 = w / ab
+    qa = jnp.sum(q1 * q1, axis=-1)
+    qb = jnp.sum(q0 * q1, axis=-1)
+    qa_ok = qa > 0
+    tau_c = jnp.clip(
+        jnp.where(qa_ok, -qb / jnp.where(qa_ok, qa, 1.0), 0.0), 0.0, horizon
+    )
+    rho_min = safe_norm(q0 + tau_c[..., None] * q1)
+    enters = rho_min < 1.0
+    inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
+
+    sd_end = ellipse_signed_distance(r0 + horizon * w, a, b, iterations)
+    speed = safe_norm(w)
+    w_ok = speed > 0
+    n = (
+        jnp.stack([-w[..., 1], w[..., 0]], axis=-1)
+        / jnp.where(w_ok, speed, 1.0)[..., None]
+    )
+    s = jnp.sum(n * r0, axis=-1)
+    support = jnp.sqrt(jnp.maximum((a * n[..., 0]) ** 2 + (b * n[..., 1]) ** 2, 1e-30))
+    line_dist = jnp.abs(s) - support
+    sign = jnp.where(s < 0, -1.0, 1.0)
+    tangent = sign[..., None] * jnp.stack([a * a * n[..., 0], b * b * n[..., 1]], -1)
+    tangent = tangent / support[..., None]
+    tau_star = jnp.sum((tangent - r0) * w, axis=-1) / jnp.where(w_ok, speed**2, 1.0)
+    interior = w_ok & (line_dist > 0) & (tau_star > 0) & (tau_star < horizon)
+    outside_value = jnp.minimum(
+        jnp.minimum(sd0, sd_end), jnp.where(interior, line_dist, jnp.inf)
+    )
+    return jnp.where(enters, inside_value, outside_value) - radius
+
+
+def candidate_grid(
+    config: Config, params: Params, heading_nom: ArrayLike
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Candidate headings, speeds and velocities (SPEC §3.2).
+
+    Headings ψ_j = ψ_nom − j·Δψ_res, j = 0..N_ψ−1 (starboard), or j = −(N_ψ−1)..N_ψ−1
+    (``heading_side="both"``); speeds u_k = linspace(u_min, u_max, N_u).
+
+    Returns:
+        headings (n_h,) rad, speeds (n_u,) m/s, velocities (n_h, n_u, 2) m/s.
+    """
+    n = config.heading_samples
+    if config.heading_side == "starboard":
+        steps = jnp.arange(n)
+    else:
+        steps = jnp.arange(-(n - 1), n)
+    res = jnp.deg2rad(params.heading_resolution_deg)
+    headings = heading_nom - steps * res
+    frac = (
+        jnp.linspace(0.0, 1.0, config.speed_samples)
+        if config.speed_samples > 1
+        else jnp.zeros(1)
+    )
+    speeds = params.speed_min + frac * (params.speed_max - params.speed_min)
+    velocities = unit(headings)[:, None, :] * speeds[None, :, None]
+    return headings, speeds, velocities
+
+
+def obstacle_frames(
+    obstacles: Obstacles, usv_xy: ArrayLike, iterations: int = 30
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Per obstacle: r0 in its frame (N, 2), semi-axes a, b (N,), sd(p_USV, D_obs) (N,)."""
+    a, b = obstacle_semi_axes(obstacles.length, obstacles.beam)
+    r0 = to_body(jnp.asarray(usv_xy) - obstacles.position[:, :2], obstacles.heading)
+    sd0 = ellipse_signed_distance(r0, a, b, iterations)
+    return r0, a, b, sd0
+
+
+def risk_set(
+    config: Config,
+    params: Params,
+    obstacles: Obstacles,
+    usv_xy: ArrayLike,
+    sd0: ArrayLike,
+    r_disc: ArrayLike,
+) -> jax.Array:
+    """(N,) bool, I_risk (SPEC §2; ``risk_screening`` extension of §3)."""
+    if config.risk_screening == "center":
+        dist = safe_norm(obstacles.position[:, :2] - jnp.asarray(usv_xy))
+        near = dist < params.risk_distance
+    else:
+        near = jnp.asarray(sd0) - r_disc < params.risk_distance
+    return near & obstacles.active
+
+
+def velocity_clearance(
+    config: Config,
+    params: Params,
+    obstacles: Obstacles,
+    r0: jax.Array,
+    a: jax.Array,
+    b: jax.Array,
+    sd0: jax.Array,
+    r_disc: jax.Array,
+    velocities: ArrayLike,
+) -> jax.Array:
+    """(…, N) m, VO clearance of each velocity (…, 2) against each obstacle slot."""
+    v = jnp.asarray(velocities)
+
+    def one(r0_i, a_i, b_i, sd0_i, r_i, v_obs_i, psi_i):
+        w = to_body(v - v_obs_i, psi_i)
+        return segment_clearance(
+            r0_i, w, params.horizon, a_i, b_i, r_i, sd0_i, config.vo_newton_iterations
+        )
+
+    out = jax.vmap(one)(r0, a, b, sd0, r_disc, obstacles.velocity, obstacles.heading)
+    return jnp.moveaxis(out, 0, -1)
+
+
+def forbidden(config: Config, clearance: ArrayLike, in_risk: ArrayLike) -> jax.Array:
+    """(…) bool, v ∈ V_forb = ∪_{i ∈ I_risk} V_obs,i, from clearances (…, N)."""
+    return jnp.any((jnp.asarray(clearance) <= config.vo_margin) & in_risk, axis=-1)
