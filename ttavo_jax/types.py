@@ -266,3 +266,43 @@ class PlanOutput:
     velocity_nom: jax.Array
     in_risk: jax.Array
     overstretched: jax.Array
+
+
+MODELS = ("kinematic", "first-order")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One encounter, all traced (SPEC §5, §7): initial state, route, obstacles.
+
+    Attributes:
+        dt: () s, planning and integration period Δt.
+        usv_position: (3,) m, initial USV position (at rest).
+        hrov_position: (3,) m, initial HROV position; its depth stays constant.
+        route: (R, 2) m, HROV waypoints; padded by repeating the last one.
+        route_count: () int32, number of real waypoints (≥ 1).
+        hrov_speed: () m/s, along the route, then the HROV stops.
+        obstacles: initial obstacle slots (constant velocity).
+        current: (2,) m/s, constant current added to the USV's ground velocity.
+        obstacle_noise: (2,) [m, m/s], std of the position / velocity noise on what the
+            planner sees of the obstacles (metrics always use the true state).
+        noise_key: (2,) uint32 raw PRNG key data for that noise.
+        surge_time_constant: () s, first-order model T_u.
+        heading_time_constant: () s, first-order model T_ψ.
+        yaw_rate_max: () rad/s, first-order model yaw-rate limit.
+    """
+
+    dt: jax.Array
+    usv_position: jax.Array
+    hrov_position: jax.Array
+    route: jax.Array
+    route_count: jax.Array
+    hrov_speed: jax.Array
+    obstacles: Obstacles
+    current: jax.Array
+    obstacle_noise: jax.Array
+    noise_key: jax.Array
+    surge_time_constant: jax.Array
+    heading_time_constant: jax.Array
+    yaw_rate_max: jax.Array
