@@ -54,69 +54,87 @@ def obstacle_semi_axes(
     return SQRT3 * jnp.asarray(length) / 2, SQRT3 * jnp.asarray(beam) / 2
 
 
-def ellipse_closest_point(
-    point: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
-) -> tuple[jax.Array, jax.Array]:
+def ellipse_foot(
+    px: ArrayLike, py: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Signed distance and closest boundary point of an axis-aligned ellipse.
 
     The ellipse is x²/a² + y²/b² ≤ 1, centred at the origin. The foot point of
-    ``point`` is x_i = e_i² y_i / (t + e_i²) with t the root of
+    (y₀, y₁) is x_i = e_i² y_i / (t + e_i²) with t the root of
     Σ (e_i y_i / (t + e_i²))² = 1 (Eberly). We solve for u = t + minor² > 0 so that the
-    minor-axis coordinate b²·y/u keeps full relative precision, by Newton's method from
-    u₀ = max(major·|y₀| − (major² − minor²), minor·|y₁|), where the function is ≥ 0:
-    being convex and decreasing, Newton converges monotonically from there. The one
-    case the root formula does not cover (on the major axis, inside, where the foot
-    point leaves the axis) is closed-form.
+    minor-axis coordinate minor²·y₁/u keeps full relative precision, by Newton's method
+    from u₀ = max(major·|y₀| − (major² − minor²), minor·|y₁|), where the function is
+    ≥ 0: being convex and decreasing, Newton converges monotonically from there. The
+    one case the root formula does not cover (on the major axis, inside, where the
+    foot point leaves the axis) is closed-form.
+
+    Components are passed separately (structure of arrays) and the Newton steps run
+    in a ``fori_loop``: both keep XLA's CPU code vectorised (README "Performance").
 
     Args:
-        point: (…, 2) m, point in the ellipse frame.
+        px, py: (…) m, point in the ellipse frame.
         a, b: (…) m, semi-axes along x and y (any order, > 0).
         iterations: Newton steps (static). 30 reaches float64 round-off for aspect
             ratios up to 10⁴ (tests/test_geometry.py).
 
     Returns:
-        (signed distance (…) m, negative inside; closest boundary point (…, 2) m).
+        signed distance (…) m (negative inside), foot point x (…) m, y (…) m.
     """
-    point = jnp.asarray(point)
+    px, py = jnp.asarray(px), jnp.asarray(py)
     a, b = jnp.asarray(a), jnp.asarray(b)
     swap = b > a
     major, minor = jnp.maximum(a, b), jnp.minimum(a, b)
-    p0 = jnp.where(swap, point[..., 1], point[..., 0])
-    p1 = jnp.where(swap, point[..., 0], point[..., 1])
+    p0 = jnp.where(swap, py, px)
+    p1 = jnp.where(swap, px, py)
     y0, y1 = jnp.abs(p0), jnp.abs(p1)
     c = major * major - minor * minor
-
-    on_axis = y1 <= 0
+    g0_num = major * y0
     # Root formula (y1 > 0, or y1 = 0 with the foot point on the axis).
-    u = jnp.maximum(major * y0 - c, minor * y1)
+    u = jnp.maximum(g0_num - c, minor * y1)
     u_ok = u > 0
     u = jnp.where(u_ok, u, 1.0)
-    y1s = jnp.where(u_ok, y1, 0.0)
-    for _ in range(iterations):
-        g0 = major * y0 / (u + c)
-        g1 = minor * y1s / u
+    g1_num = jnp.where(u_ok, minor * y1, 0.0)
+
+    def newton(_, u):
+        s, r = 1.0 / (u + c), 1.0 / u
+        g0, g1 = g0_num * s, g1_num * r
         f = g0 * g0 + g1 * g1 - 1.0
-        df = -2.0 * (g0 * g0 / (u + c) + g1 * g1 / u)
-        df = jnp.where(df < 0, df, -1.0)
-        u = jnp.maximum(u - f / df, u * 0.5)
-    x0 = major * major * y0 / (u + c)
-    x1 = minor * minor * y1s / u
+        half_slope = g0 * g0 * s + g1 * g1 * r  # −F'(u)/2
+        half_slope = jnp.where(half_slope > 0, half_slope, 1.0)
+        return jnp.maximum(u + 0.5 * f / half_slope, 0.5 * u)
+
+    u = jax.lax.fori_loop(0, iterations, newton, u)
+    x0 = major * g0_num / (u + c)
+    x1 = minor * g1_num / u
     # Closed form: on the major axis, inside, |y0| < c/major → the foot leaves the axis.
+    use_axis = (y1 <= 0) & ~u_ok
     c_safe = jnp.where(c > 0, c, 1.0)
-    ax0 = jnp.where(c > 0, major * major * y0 / c_safe, 0.0)
-    ax0 = jnp.minimum(ax0, major)
+    ax0 = jnp.minimum(jnp.where(c > 0, major * g0_num / c_safe, 0.0), major)
     ax1 = minor * jnp.sqrt(jnp.maximum(1.0 - (ax0 / major) ** 2, 0.0))
-    use_axis = on_axis & ~u_ok
     x0 = jnp.where(use_axis, ax0, x0)
     x1 = jnp.where(use_axis, ax1, x1)
 
-    dist = safe_norm(jnp.stack([y0 - x0, y1 - x1], axis=-1))
+    d0, d1 = y0 - x0, y1 - x1
+    sq = d0 * d0 + d1 * d1
+    dist = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
     inside = (y0 / major) ** 2 + (y1 / minor) ** 2 < 1.0
     signed = jnp.where(inside, -dist, dist)
     foot0 = jnp.where(p0 < 0, -x0, x0)
     foot1 = jnp.where(p1 < 0, -x1, x1)
-    foot = jnp.stack([jnp.where(swap, foot1, foot0), jnp.where(swap, foot0, foot1)], -1)
-    return signed, foot
+    return signed, jnp.where(swap, foot1, foot0), jnp.where(swap, foot0, foot1)
+
+
+def ellipse_closest_point(
+    point: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+) -> tuple[jax.Array, jax.Array]:
+    """:func:`ellipse_foot` for (…, 2) points.
+
+    Returns:
+        (signed distance (…) m, negative inside; closest boundary point (…, 2) m).
+    """
+    point = jnp.asarray(point)
+    signed, fx, fy = ellipse_foot(point[..., 0], point[..., 1], a, b, iterations)
+    return signed, jnp.stack([fx, fy], axis=-1)
 
 
 def ellipse_signed_distance(

@@ -78,6 +78,8 @@ class RunMetrics:
         hull_clearance_min: () m, min over obstacles of sd − r_hull.
         tracking_error_mean, tracking_error_max: () m, of d_xy.
         steps: () int32.
+        window_overflow_steps: () int32, steps whose heading window was too small
+            (always 0 when the window is sized by ``planner.window_size``; checked).
     """
 
     d_bd_min: jax.Array
@@ -89,6 +91,7 @@ class RunMetrics:
     tracking_error_mean: jax.Array
     tracking_error_max: jax.Array
     steps: jax.Array
+    window_overflow_steps: jax.Array
 
     @property
     def d_bd_min_all(self) -> jax.Array:
@@ -114,6 +117,7 @@ class RunMetrics:
             tracking_error_mean=zero,
             tracking_error_max=-inf,
             steps=jnp.zeros((), jnp.int32),
+            window_overflow_steps=jnp.zeros((), jnp.int32),
         )
 
     def update(
@@ -123,6 +127,7 @@ class RunMetrics:
         release: jax.Array,
         mode: jax.Array,
         dt: jax.Array,
+        window_overflow: jax.Array | bool = False,
     ) -> RunMetrics:
         """Fold one step in (the mean is kept as a running sum until finalised)."""
         return RunMetrics(
@@ -136,6 +141,8 @@ class RunMetrics:
             tracking_error_mean=self.tracking_error_mean + m.d_xy,
             tracking_error_max=jnp.maximum(self.tracking_error_max, m.d_xy),
             steps=self.steps + 1,
+            window_overflow_steps=self.window_overflow_steps
+            + jnp.asarray(window_overflow).astype(jnp.int32),
         )
 
     def finalize(self) -> RunMetrics:

@@ -7,6 +7,7 @@ extensions share this one code path; static options pick the branches at trace t
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -92,6 +93,209 @@ def _argmin_where(mask: jax.Array, cost: jax.Array) -> tuple[jax.Array, jax.Arra
     return jnp.argmin(flat), jnp.any(mask)
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Prelude:
+    """The cheap part of a planner step: everything but the candidate grid.
+
+    It decides whether v_nom is safe (mode 0); only when it is not does the step need
+    the grid (:func:`evade`). Attributes are per scenario; N obstacle slots.
+    """
+
+    v_nom: jax.Array  # (2,) m/s
+    heading_nom: jax.Array  # () rad
+    d_xy: jax.Array  # () m
+    distance_3d: jax.Array  # () m
+    separation_dir: jax.Array  # (2,) e_UH
+    r_disc: jax.Array  # (N,) m
+    r0: jax.Array  # (N, 2) m, USV in each obstacle frame
+    a: jax.Array  # (N,) m
+    b: jax.Array  # (N,) m
+    sd0: jax.Array  # (N,) m, sd(p_USV, D_obs)
+    in_risk: jax.Array  # (N,) bool
+    nominal_safe: jax.Array  # () bool
+    tether_length: jax.Array  # () m, L_tet^t
+    release: jax.Array  # () bool
+    c_xy: jax.Array  # () m/s
+
+
+def prelude(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    memory: PlannerMemory,
+    dt: ArrayLike,
+) -> Prelude:
+    """LOS, domains, risk set, v_nom ∈ V_forb?, tether rule (Algorithm 1, steps 1, 3-5)."""
+    obstacles = obs.obstacles
+    usv_xy = obs.usv_position[:2]
+    tether_length = memory.tether_length
+    v_nom, heading_nom, _ = los_nominal(
+        obs.usv_position, obs.hrov_position, obs.route_direction, params
+    )
+    distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
+    e_uh, d_xy = separation(obs.usv_position, obs.hrov_position, memory.separation_dir)
+    r_disc = planner_radius(config, params, obs, tether_length)
+    r0, a, b, sd0 = obstacle_frames(obstacles, usv_xy)
+    in_risk = risk_set(config, params, obstacles, usv_xy, sd0, r_disc)
+    clear_nom = velocity_clearance(
+        config, params, obstacles, r0, a, b, sd0, r_disc, v_nom
+    )
+    nominal_safe = ~forbidden(config, clear_nom, in_risk)
+    # eq. tether_update, and c_xy of eq. tether_velocity with L_ava = released length.
+    new_length, release, _ = update_length(
+        tether_length,
+        params,
+        dt,
+        nominal_safe,
+        distance_3d,
+        enabled=config.planner == "tta-vo",
+        guard=config.recovery_guard,
+    )
+    height = jnp.abs(obs.usv_position[2] - obs.hrov_position[2])
+    c_xy = separation_rate_limit(
+        released_length(tether_length, params, dt), height, d_xy, dt
+    )
+    return Prelude(
+        v_nom,
+        heading_nom,
+        d_xy,
+        distance_3d,
+        e_uh,
+        r_disc,
+        r0,
+        a,
+        b,
+        sd0,
+        in_risk,
+        nominal_safe,
+        new_length,
+        release,
+        c_xy,
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Evasion:
+    """Result of the candidate search (used when v_nom ∈ V_forb).
+
+    Attributes:
+        velocity: (2,) m/s, argmin J over V_safe, or the emergency command.
+        has_choice: () bool, V_safe (or the soft-tether set) is non-empty.
+        forbidden: (n_c, n_u) bool, V_forb on the evaluated headings.
+        heading_index: (n_c,) int32, fan index j of each evaluated heading (−1: padding).
+        window_overflow: () bool, more admissible headings than evaluated slots.
+        pre_empty: () bool, V_pre = V_adm ∖ V_forb is empty (diagnostics: tells "V_tet
+            emptied V_safe" from "no admissible candidate clears the obstacles").
+    """
+
+    velocity: jax.Array
+    has_choice: jax.Array
+    forbidden: jax.Array
+    heading_index: jax.Array
+    window_overflow: jax.Array
+    pre_empty: jax.Array
+
+
+def evade(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    memory: PlannerMemory,
+    pre: Prelude,
+) -> Evasion:
+    """Candidate grid, V_adm, V_pre, V_safe and eq. (select) (Algorithm 1, step 4).
+
+    With ``config.window_headings = None`` the whole fan is evaluated. Otherwise only
+    the (at most ``window_headings``) admissible headings, picked exactly from the fan
+    in fan order, so the selection and its tie-breaking are unchanged; the rest of the
+    fan cannot be chosen (Δψ_max window). ``window_overflow`` reports a too small
+    window (the caller sizes it from the parameters, see ``window_size``).
+    """
+    headings, _, velocities = candidate_grid(config, params, pre.heading_nom)
+    admissible_h = (
+        jnp.abs(wrap(headings - memory.heading_cmd)) <= params.heading_step_max
+    )
+    n_fan = headings.shape[0]
+    if config.window_headings is None:
+        index = jnp.arange(n_fan, dtype=jnp.int32)
+        valid = jnp.ones(n_fan, bool)
+        overflow = jnp.zeros((), bool)
+    else:
+        width = min(config.window_headings, n_fan)
+        (index,) = jnp.nonzero(admissible_h, size=width, fill_value=-1)
+        index = index.astype(jnp.int32)
+        valid = index >= 0
+        overflow = jnp.sum(admissible_h) > width
+        velocities = velocities[jnp.maximum(index, 0)]
+    clear = velocity_clearance(
+        config,
+        params,
+        obs.obstacles,
+        pre.r0,
+        pre.a,
+        pre.b,
+        pre.sd0,
+        pre.r_disc,
+        velocities,
+    )
+    forb = forbidden(config, clear, pre.in_risk)  # (n_c, n_u)
+    admissible = jnp.broadcast_to(
+        (admissible_h[jnp.maximum(index, 0)] & valid)[:, None], forb.shape
+    )
+    pre_set = admissible & ~forb
+    excess = tether_excess(velocities, pre.separation_dir, obs.hrov_velocity, pre.c_xy)
+    safe = jnp.where(pre.release, pre_set & (excess <= 0), pre_set)
+    cost = selection_cost(params, velocities, pre.v_nom, obs.usv_velocity)
+    choice = safe
+    if config.tether_constraint == "soft":
+        soft = pre.release & jnp.any(pre_set) & ~jnp.any(safe)
+        choice = jnp.where(soft, pre_set, safe)
+        cost = cost + jnp.where(
+            soft, SOFT_TETHER_WEIGHT * jnp.maximum(excess, 0.0), 0.0
+        )
+    best, has_choice = _argmin_where(choice, cost)
+    flat_v = velocities.reshape(-1, 2)
+    velocity = flat_v[best]
+
+    # Emergency command (eq. select, third case; SPEC §3 ``emergency`` extension).
+    v_emergency = jnp.zeros(2, flat_v.dtype)
+    if config.emergency == "max-clearance":
+        worst = jnp.min(jnp.where(pre.in_risk, clear, jnp.inf), axis=-1)
+        score = jnp.where(admissible, worst, -jnp.inf)
+        ties = admissible & (score >= jnp.max(score))
+        tie_index, any_admissible = _argmin_where(ties, cost)
+        v_emergency = jnp.where(any_admissible, flat_v[tie_index], v_emergency)
+    velocity = jnp.where(has_choice, velocity, v_emergency)
+    return Evasion(velocity, has_choice, forb, index, overflow, ~jnp.any(pre_set))
+
+
+def finish(
+    pre: Prelude,
+    evasion_velocity: jax.Array,
+    has_choice: jax.Array,
+    memory: PlannerMemory,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, PlannerMemory]:
+    """Mode, command and the next memory (eq. select; Algorithm 1, step 6).
+
+    Returns:
+        (v_cmd (2,), ψ_cmd (), u_cmd (), mode () int32, next memory).
+    """
+    mode = jnp.where(
+        pre.nominal_safe,
+        MODE_NOMINAL,
+        jnp.where(has_choice, MODE_EVASIVE, MODE_EMERGENCY),
+    ).astype(jnp.int32)
+    v_cmd = jnp.where(pre.nominal_safe, pre.v_nom, evasion_velocity)
+    speed_cmd = safe_norm(v_cmd)
+    heading_cmd = jnp.where(
+        speed_cmd > 0, jnp.arctan2(v_cmd[1], v_cmd[0]), memory.heading_cmd
+    )
+    memory = PlannerMemory(pre.tether_length, heading_cmd, pre.separation_dir)
+    return v_cmd, heading_cmd, speed_cmd, mode, memory
+
+
 @functools.partial(jax.jit, static_argnames="config")
 def plan_step(
     config: Config,
@@ -112,95 +316,38 @@ def plan_step(
     Returns:
         (PlanOutput, the memory for the next step).
     """
-    obstacles = obs.obstacles
-    usv_xy = obs.usv_position[:2]
-    tether_length = memory.tether_length
-    v_nom, heading_nom, speed_nom = los_nominal(
-        obs.usv_position, obs.hrov_position, obs.route_direction, params
-    )
-    distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
-    e_uh, d_xy = separation(obs.usv_position, obs.hrov_position, memory.separation_dir)
-
-    # Step 1: domains and V_forb over the risk set.
-    r_disc = planner_radius(config, params, obs, tether_length)
-    r0, a, b, sd0 = obstacle_frames(obstacles, usv_xy)
-    in_risk = risk_set(config, params, obstacles, usv_xy, sd0, r_disc)
-    headings, _, velocities = candidate_grid(config, params, heading_nom)
-    clear_grid = velocity_clearance(
-        config, params, obstacles, r0, a, b, sd0, r_disc, velocities
-    )
-    clear_nom = velocity_clearance(
-        config, params, obstacles, r0, a, b, sd0, r_disc, v_nom
-    )
-    forb = forbidden(config, clear_grid, in_risk)  # (n_h, n_u)
-    nominal_safe = ~forbidden(config, clear_nom, in_risk)
-
-    # Step 2: V_adm (heading window; speeds are in range by construction) and V_pre.
-    window = jnp.abs(wrap(headings - memory.heading_cmd)) <= params.heading_step_max
-    admissible = jnp.broadcast_to(window[:, None], forb.shape)
-    pre = admissible & ~forb
-
-    # Steps 3-4: tether rule (eq. tether_update) and V_tet (eq. tether_velocity).
-    new_length, release, _ = update_length(
-        tether_length,
-        params,
-        dt,
-        nominal_safe,
-        distance_3d,
-        enabled=config.planner == "tta-vo",
-        guard=config.recovery_guard,
-    )
-    height = jnp.abs(obs.usv_position[2] - obs.hrov_position[2])
-    c_xy = separation_rate_limit(
-        released_length(tether_length, params, dt), height, d_xy, dt
-    )
-    excess = tether_excess(velocities, e_uh, obs.hrov_velocity, c_xy)
-    safe = jnp.where(release, pre & (excess <= 0), pre)
-    cost = selection_cost(params, velocities, v_nom, obs.usv_velocity)
-    choice = safe
-    if config.tether_constraint == "soft":
-        soft = release & jnp.any(pre) & ~jnp.any(safe)
-        choice = jnp.where(soft, pre, safe)
-        cost = cost + jnp.where(
-            soft, SOFT_TETHER_WEIGHT * jnp.maximum(excess, 0.0), 0.0
-        )
-    index, has_choice = _argmin_where(choice, cost)
-    flat_v = velocities.reshape(-1, 2)
-    v_evasive = flat_v[index]
-
-    # Emergency command (eq. select, third case; SPEC §3 ``emergency`` extension).
-    v_emergency = jnp.zeros(2, v_nom.dtype)
-    if config.emergency == "max-clearance":
-        worst = jnp.min(jnp.where(in_risk, clear_grid, jnp.inf), axis=-1)
-        score = jnp.where(admissible, worst, -jnp.inf)
-        best = jnp.max(score)
-        ties = admissible & (score >= best)
-        tie_index, any_admissible = _argmin_where(ties, cost)
-        v_emergency = jnp.where(any_admissible, flat_v[tie_index], v_emergency)
-
-    mode = jnp.where(
-        nominal_safe, MODE_NOMINAL, jnp.where(has_choice, MODE_EVASIVE, MODE_EMERGENCY)
-    ).astype(jnp.int32)
-    v_cmd = jnp.where(
-        nominal_safe, v_nom, jnp.where(has_choice, v_evasive, v_emergency)
-    )
-
-    # Step 6: command conversion.
-    speed_cmd = safe_norm(v_cmd)
-    heading_cmd = jnp.where(
-        speed_cmd > 0, jnp.arctan2(v_cmd[1], v_cmd[0]), memory.heading_cmd
+    pre = prelude(config, params, obs, memory, dt)
+    ev = evade(config, params, obs, memory, pre)
+    v_cmd, heading_cmd, speed_cmd, mode, next_memory = finish(
+        pre, ev.velocity, ev.has_choice, memory
     )
     out = PlanOutput(
         velocity_cmd=v_cmd,
         heading_cmd=heading_cmd,
         speed_cmd=speed_cmd,
-        tether_length=new_length,
+        tether_length=pre.tether_length,
         mode=mode,
-        release=release,
-        r_disc=r_disc,
-        forbidden=forb,
-        velocity_nom=v_nom,
-        in_risk=in_risk,
-        overstretched=tether_length <= distance_3d,
+        release=pre.release,
+        r_disc=pre.r_disc,
+        forbidden=ev.forbidden,
+        velocity_nom=pre.v_nom,
+        in_risk=pre.in_risk,
+        overstretched=memory.tether_length <= pre.distance_3d,
+        heading_index=ev.heading_index,
+        window_overflow=ev.window_overflow,
     )
-    return out, PlannerMemory(new_length, heading_cmd, e_uh)
+    return out, next_memory
+
+
+def window_size(params: Params) -> int:
+    """Evaluated-heading slots that cover every admissible heading for ``params``.
+
+    Admissible headings lie in a window of width 2Δψ_max on a fan of step Δψ_res, so
+    at most ⌊2Δψ_max/Δψ_res⌋ + 1 of them; one more slot absorbs round-off. Host-side:
+    ``params`` must be concrete (any leading batch axes: the worst case is used).
+    """
+    import numpy as np
+
+    step = np.deg2rad(np.asarray(params.heading_resolution_deg, dtype=np.float64))
+    width = np.asarray(params.heading_step_max, dtype=np.float64)
+    return int(np.floor(2 * np.max(width) / np.min(step))) + 2

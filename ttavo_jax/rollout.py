@@ -1,8 +1,15 @@
 """Closed-loop simulation as ``lax.scan`` over time (SPEC §5).
 
 Each step k (t_k = kΔt): the planner sees the state at t_k, then the USV, the HROV and
-the obstacles move by Δt. Written for one scenario; vmap over scenarios and parameter
-points outside (``ttavo_jax.sweep``).
+the obstacles move by Δt.
+
+The engine runs a batch of B scenarios, each with its own parameter point, and splits
+each planner step in two (``planner.prelude`` / ``planner.evade``): the cheap prelude
+decides for every scenario whether v_nom is safe; only the scenarios where it is not
+need the candidate grid. Under ``vmap`` a ``cond`` would evaluate the grid for all of
+them, so the engine compacts instead: it gathers the scenarios that need the grid into
+slots of ``capacity`` and loops over as many rounds as needed (exact for any capacity).
+The per-scenario kernels stay vmapped, one scenario each.
 """
 
 from __future__ import annotations
@@ -13,9 +20,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ttavo_jax.geometry import safe_norm, unit
+from ttavo_jax.geometry import unit
 from ttavo_jax.metrics import RunMetrics, step_metrics
-from ttavo_jax.planner import plan_step, tether_radius
+from ttavo_jax.planner import evade, finish, prelude, tether_radius, window_size
 from ttavo_jax.types import Config, Observation, Params, PlannerMemory, Scenario
 from ttavo_jax.vehicles import (
     UsvState,
@@ -58,6 +65,7 @@ class Trajectory:
     m_tet: jax.Array  # (K,) m
     d_xy: jax.Array  # (K,) m
     in_risk: jax.Array  # (K, N) bool
+    pre_empty: jax.Array  # (K,) bool, V_pre empty (False where v_nom was safe)
 
 
 @jax.tree_util.register_dataclass
@@ -86,9 +94,8 @@ def observe(scenario: Scenario, usv: UsvState, t: jax.Array, k: jax.Array):
     hrov_p, hrov_v, route_dir = hrov_at(scenario, t)
     true_obs = obstacles_at(scenario.obstacles, t)
     key = jax.random.fold_in(jax.random.wrap_key_data(scenario.noise_key), k)
-    noise = jax.random.normal(
-        key, true_obs.position.shape[:-1] + (4,), usv.position.dtype
-    )
+    shape = true_obs.position.shape[:-1] + (4,)
+    noise = jax.random.normal(key, shape, usv.position.dtype)
     sigma_p, sigma_v = scenario.obstacle_noise[0], scenario.obstacle_noise[1]
     seen_xy = true_obs.position[:, :2] + sigma_p * noise[:, :2]
     seen_position = jnp.concatenate([seen_xy, true_obs.position[:, 2:]], axis=-1)
@@ -101,51 +108,95 @@ def observe(scenario: Scenario, usv: UsvState, t: jax.Array, k: jax.Array):
     return obs, true_obs
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model", "record"))
-def rollout(
+def _take(tree, index):
+    return jax.tree.map(lambda x: x[index], tree)
+
+
+def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
+    """Run ``evade`` only for the scenarios whose v_nom is forbidden (module docstring).
+
+    Returns per scenario (B,): evasive velocity (B, 2), has_choice, pre_empty,
+    window_overflow (zeros where v_nom is safe).
+    """
+    need = ~pre.nominal_safe
+    batch = need.shape[0]
+    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
+    order = jnp.concatenate([order, jnp.full(capacity, batch, jnp.int32)])
+    n_need = jnp.sum(need)
+    dtype = pre.v_nom.dtype
+    init = (
+        jnp.zeros((batch, 2), dtype),
+        jnp.zeros(batch, bool),
+        jnp.zeros(batch, bool),
+        jnp.zeros(batch, bool),
+    )
+    evade_b = jax.vmap(functools.partial(evade, config))
+
+    def body(r, acc):
+        start = r * capacity
+        sel = jax.lax.dynamic_slice(order, (start,), (capacity,))
+        valid = start + jnp.arange(capacity) < n_need
+        src = jnp.minimum(sel, batch - 1)
+        ev = evade_b(
+            _take(params, src), _take(obs, src), _take(memory, src), _take(pre, src)
+        )
+        dst = jnp.where(valid, sel, batch)  # out of range: dropped
+        values = (ev.velocity, ev.has_choice, ev.pre_empty, ev.window_overflow)
+        return tuple(
+            a.at[dst].set(v, mode="drop") for a, v in zip(acc, values, strict=True)
+        )
+
+    rounds = (n_need + capacity - 1) // capacity
+    return jax.lax.fori_loop(0, rounds, body, init)
+
+
+@functools.partial(
+    jax.jit, static_argnames=("config", "n_steps", "model", "record", "capacity")
+)
+def _rollout_batch(
     config: Config,
     params: Params,
     scenario: Scenario,
     n_steps: int,
-    model: str = "kinematic",
-    record: bool = True,
-) -> tuple[Trajectory | None, RunMetrics]:
-    """Simulate ``n_steps`` planner steps of one scenario.
-
-    Args:
-        config: static planner options.
-        params: traced parameters.
-        scenario: traced scenario (dt, initial state, route, obstacles, …).
-        n_steps: static number of steps K (duration/dt).
-        model: static USV model, ``"kinematic"`` | ``"first-order"``.
-        record: static; return the per-step :class:`Trajectory` (else None).
-
-    Returns:
-        (trajectory or None, per-run :class:`RunMetrics`).
-    """
-    dt = scenario.dt
+    model: str,
+    record: bool,
+    capacity: int,
+):
+    dt = scenario.dt  # (B,)
+    prelude_b = jax.vmap(functools.partial(prelude, config))
+    observe_b = jax.vmap(observe, in_axes=(0, 0, 0, None))
 
     def step(carry: Carry, k: jax.Array):
         t = k.astype(dt.dtype) * dt
-        obs, true_obs = observe(scenario, carry.usv, t, k)
-        out, memory = plan_step(config, params, obs, carry.memory, dt)
+        obs, true_obs = observe_b(scenario, carry.usv, t, k)
+        pre = prelude_b(params, obs, carry.memory, dt)
+        ev_v, has_choice, pre_empty, overflow = _compacted_evasion(
+            config, params, obs, carry.memory, pre, capacity
+        )
+        v_cmd, heading_cmd, speed_cmd, mode, memory = jax.vmap(finish)(
+            pre, ev_v, has_choice, carry.memory
+        )
         if config.planner == "basic-vo":
-            r_tether = tether_radius(config, params, obs, carry.memory.tether_length)
+            r_tether = jax.vmap(functools.partial(tether_radius, config))(
+                params, obs, carry.memory.tether_length
+            )
         else:
-            r_tether = out.r_disc
-        distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
-        d_xy = safe_norm(obs.hrov_position[:2] - obs.usv_position[:2])
-        m = step_metrics(
-            obs.usv_position[:2],
+            r_tether = pre.r_disc
+        m = jax.vmap(step_metrics)(
+            obs.usv_position[:, :2],
             true_obs,
             r_tether,
             params.hull_radius,
-            out.tether_length,
-            distance_3d,
-            d_xy,
+            pre.tether_length,
+            pre.distance_3d,
+            pre.d_xy,
         )
-        metrics = carry.metrics.update(m, out.tether_length, out.release, out.mode, dt)
-        usv = usv_step(model, carry.usv, out.speed_cmd, out.heading_cmd, scenario)
+        metrics = jax.vmap(RunMetrics.update)(
+            carry.metrics, m, pre.tether_length, pre.release, mode, dt, overflow
+        )
+        usv = jax.vmap(functools.partial(usv_step, model))(
+            carry.usv, speed_cmd, heading_cmd, scenario
+        )
         rec = None
         if record:
             rec = Trajectory(
@@ -160,26 +211,93 @@ def rollout(
                 p_obs_seen=obs.obstacles.position,
                 v_obs_seen=obs.obstacles.velocity,
                 psi_obs=true_obs.heading,
-                v_nom=out.velocity_nom,
-                v_cmd=out.velocity_cmd,
-                psi_cmd=out.heading_cmd,
-                mode=out.mode,
-                release=out.release,
-                L_tet=out.tether_length,
-                r_disc=out.r_disc,
+                v_nom=pre.v_nom,
+                v_cmd=v_cmd,
+                psi_cmd=heading_cmd,
+                mode=mode,
+                release=pre.release,
+                L_tet=pre.tether_length,
+                r_disc=pre.r_disc,
                 r_tether=r_tether,
                 d_bd=m.d_bd,
                 hull=m.hull,
                 m_tet=m.m_tet,
                 d_xy=m.d_xy,
-                in_risk=out.in_risk,
+                in_risk=pre.in_risk,
+                pre_empty=pre_empty,
             )
         return Carry(usv, memory, metrics), rec
 
-    carry, traj = jax.lax.scan(
-        step, initial_carry(params, scenario), jnp.arange(n_steps)
+    carry0 = jax.vmap(initial_carry)(params, scenario)
+    carry, traj = jax.lax.scan(step, carry0, jnp.arange(n_steps))
+    if record:
+        traj = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj)
+    return traj, jax.vmap(RunMetrics.finalize)(carry.metrics)
+
+
+def windowed(config: Config, params: Params) -> Config:
+    """``config`` with the heading window sized for ``params`` (full fan if traced).
+
+    Call it outside ``vmap``/``grad`` with concrete parameters (any batch shape) to
+    keep the fast path inside transformations.
+    """
+    if config.window_headings is not None:
+        return config
+    try:
+        return config.replace(window_headings=window_size(params))
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        return config  # traced parameters (e.g. under vmap/grad): evaluate the full fan
+
+
+def rollout_batch(
+    config: Config,
+    params: Params,
+    scenario: Scenario,
+    n_steps: int,
+    model: str = "kinematic",
+    record: bool = False,
+    capacity: int | None = None,
+) -> tuple[Trajectory | None, RunMetrics]:
+    """Simulate a batch of B scenarios, each with its own parameter point.
+
+    Args:
+        config: static planner options (``window_headings`` is sized from ``params``).
+        params: traced parameters with a leading batch axis B on every leaf.
+        scenario: traced scenarios with a leading batch axis B.
+        n_steps: static number of steps K (duration/dt).
+        model: static USV model, ``"kinematic"`` | ``"first-order"``.
+        record: static; also return the per-step :class:`Trajectory` (B, K, …).
+        capacity: static compaction slots per round (default: B).
+
+    Returns:
+        (trajectory or None, per-run :class:`RunMetrics` with leading axis B).
+    """
+    batch = scenario.dt.shape[0]
+    capacity = batch if capacity is None else max(1, min(int(capacity), batch))
+    return _rollout_batch(
+        windowed(config, params), params, scenario, n_steps, model, record, capacity
     )
-    return traj, carry.metrics.finalize()
+
+
+def rollout(
+    config: Config,
+    params: Params,
+    scenario: Scenario,
+    n_steps: int,
+    model: str = "kinematic",
+    record: bool = True,
+) -> tuple[Trajectory | None, RunMetrics]:
+    """Simulate ``n_steps`` planner steps of one scenario (a batch of one).
+
+    Returns:
+        (trajectory (K, …) or None, per-run :class:`RunMetrics`).
+    """
+    expand = functools.partial(jax.tree.map, lambda x: jnp.asarray(x)[None])
+    traj, metrics = rollout_batch(
+        config, expand(params), expand(scenario), n_steps, model, record, 1
+    )
+    squeeze = functools.partial(jax.tree.map, lambda x: x[0])
+    return (squeeze(traj) if record else None), squeeze(metrics)
 
 
 def obstacle_velocity(speed: jax.Array, heading: jax.Array) -> jax.Array:

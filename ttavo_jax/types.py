@@ -51,6 +51,9 @@ class Config:
             round-off so that no decision outside the band is wrong.
         risk_screening, emergency, tether_constraint, recovery_guard: SPEC §3
             extensions; the defaults are the paper's method.
+        window_headings: None evaluates the whole fan (``plan_step``'s full forbidden
+            mask); an int evaluates only that many admissible headings (exact when it
+            is ≥ ``planner.window_size(params)``; the simulator sets it).
     """
 
     heading_samples: int = 150
@@ -66,6 +69,7 @@ class Config:
     emergency: str = "stop"
     tether_constraint: str = "hard"
     recovery_guard: bool = False
+    window_headings: int | None = None
 
     def __post_init__(self) -> None:
         choices = {
@@ -253,6 +257,8 @@ class PlanOutput:
         velocity_nom: (2,) m/s, LOS nominal velocity.
         in_risk: (N,) bool, obstacles in the risk set.
         overstretched: () bool, L_prev ≤ d_UH (degenerate envelope).
+        heading_index: (n_c,) int32, fan index of each row of ``forbidden`` (−1 pad).
+        window_overflow: () bool, ``Config.window_headings`` was too small.
     """
 
     velocity_cmd: jax.Array
@@ -266,6 +272,8 @@ class PlanOutput:
     velocity_nom: jax.Array
     in_risk: jax.Array
     overstretched: jax.Array
+    heading_index: jax.Array
+    window_overflow: jax.Array
 
 
 MODELS = ("kinematic", "first-order")

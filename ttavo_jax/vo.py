@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from ttavo_jax.geometry import (
+    ellipse_foot,
     ellipse_signed_distance,
     obstacle_semi_axes,
     safe_norm,
@@ -33,6 +34,50 @@ from ttavo_jax.geometry import (
     unit,
 )
 from ttavo_jax.types import Config, Obstacles, Params
+
+
+def segment_clearance_xy(
+    r0x: ArrayLike,
+    r0y: ArrayLike,
+    wx: ArrayLike,
+    wy: ArrayLike,
+    horizon: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    radius: ArrayLike,
+    sd0: ArrayLike,
+    iterations: int = 8,
+) -> jax.Array:
+    """:func:`segment_clearance` on separate components (all broadcast together)."""
+    r0x, r0y, wx, wy = (jnp.asarray(v) for v in (r0x, r0y, wx, wy))
+    q0x, q0y, q1x, q1y = r0x / a, r0y / b, wx / a, wy / b
+    qa = q1x * q1x + q1y * q1y
+    qb = q0x * q1x + q0y * q1y
+    qa_ok = qa > 0
+    tau_c = jnp.where(qa_ok, -qb / jnp.where(qa_ok, qa, 1.0), 0.0)
+    tau_c = jnp.clip(tau_c, 0.0, horizon)
+    qx, qy = q0x + tau_c * q1x, q0y + tau_c * q1y
+    rho_sq = qx * qx + qy * qy
+    rho_min = jnp.where(rho_sq > 0, jnp.sqrt(jnp.where(rho_sq > 0, rho_sq, 1.0)), 0.0)
+    enters = rho_min < 1.0
+    inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
+
+    sd_end = ellipse_foot(r0x + horizon * wx, r0y + horizon * wy, a, b, iterations)[0]
+    speed_sq = wx * wx + wy * wy
+    w_ok = speed_sq > 0
+    speed = jnp.sqrt(jnp.where(w_ok, speed_sq, 1.0))
+    nx, ny = -wy / speed, wx / speed
+    s = nx * r0x + ny * r0y
+    support = jnp.sqrt(jnp.maximum((a * nx) ** 2 + (b * ny) ** 2, 1e-30))
+    line_dist = jnp.abs(s) - support
+    sign = jnp.where(s < 0, -1.0, 1.0) / support
+    tx, ty = sign * a * a * nx, sign * b * b * ny
+    tau_star = ((tx - r0x) * wx + (ty - r0y) * wy) / jnp.where(w_ok, speed_sq, 1.0)
+    interior = w_ok & (line_dist > 0) & (tau_star > 0) & (tau_star < horizon)
+    outside_value = jnp.minimum(
+        jnp.minimum(sd0, sd_end), jnp.where(interior, line_dist, jnp.inf)
+    )
+    return jnp.where(enters, inside_value, outside_value) - radius
 
 
 def segment_clearance(
@@ -59,42 +104,21 @@ def segment_clearance(
     Returns:
         (…) m, min_{τ∈[0,T_h]} dist(r(τ), D_obs) − radius, exact whenever the segment
         stays outside D_obs; when it enters D_obs a negative upper bound
-        (ρ_min − 1)·min(a, b) − radius, where ρ_min < 1 is its minimum normalised radius.
+        (ρ_min − 1)·min(a, b) − radius, ρ_min < 1 its minimum normalised radius.
     """
-    r0 = jnp.asarray(r0)
-    w = jnp.asarray(rel_velocity)
-    ab = jnp.stack([a, b])
-    q0 = r0 / ab
-    q1 = w / ab
-    qa = jnp.sum(q1 * q1, axis=-1)
-    qb = jnp.sum(q0 * q1, axis=-1)
-    qa_ok = qa > 0
-    tau_c = jnp.clip(
-        jnp.where(qa_ok, -qb / jnp.where(qa_ok, qa, 1.0), 0.0), 0.0, horizon
+    r0, w = jnp.asarray(r0), jnp.asarray(rel_velocity)
+    return segment_clearance_xy(
+        r0[..., 0],
+        r0[..., 1],
+        w[..., 0],
+        w[..., 1],
+        horizon,
+        a,
+        b,
+        radius,
+        sd0,
+        iterations,
     )
-    rho_min = safe_norm(q0 + tau_c[..., None] * q1)
-    enters = rho_min < 1.0
-    inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
-
-    sd_end = ellipse_signed_distance(r0 + horizon * w, a, b, iterations)
-    speed = safe_norm(w)
-    w_ok = speed > 0
-    n = (
-        jnp.stack([-w[..., 1], w[..., 0]], axis=-1)
-        / jnp.where(w_ok, speed, 1.0)[..., None]
-    )
-    s = jnp.sum(n * r0, axis=-1)
-    support = jnp.sqrt(jnp.maximum((a * n[..., 0]) ** 2 + (b * n[..., 1]) ** 2, 1e-30))
-    line_dist = jnp.abs(s) - support
-    sign = jnp.where(s < 0, -1.0, 1.0)
-    tangent = sign[..., None] * jnp.stack([a * a * n[..., 0], b * b * n[..., 1]], -1)
-    tangent = tangent / support[..., None]
-    tau_star = jnp.sum((tangent - r0) * w, axis=-1) / jnp.where(w_ok, speed**2, 1.0)
-    interior = w_ok & (line_dist > 0) & (tau_star > 0) & (tau_star < horizon)
-    outside_value = jnp.minimum(
-        jnp.minimum(sd0, sd_end), jnp.where(interior, line_dist, jnp.inf)
-    )
-    return jnp.where(enters, inside_value, outside_value) - radius
 
 
 def candidate_grid(
@@ -165,15 +189,27 @@ def velocity_clearance(
 ) -> jax.Array:
     """(…, N) m, VO clearance of each velocity (…, 2) against each obstacle slot."""
     v = jnp.asarray(velocities)
-
-    def one(r0_i, a_i, b_i, sd0_i, r_i, v_obs_i, psi_i):
-        w = to_body(v - v_obs_i, psi_i)
-        return segment_clearance(
-            r0_i, w, params.horizon, a_i, b_i, r_i, sd0_i, config.vo_newton_iterations
-        )
-
-    out = jax.vmap(one)(r0, a, b, sd0, r_disc, obstacles.velocity, obstacles.heading)
-    return jnp.moveaxis(out, 0, -1)
+    lead = v.shape[:-1]
+    # Obstacles on the leading axis, candidates flat on the last one: XLA's CPU code
+    # vectorises the innermost axis, which must not be the short obstacle axis.
+    vx, vy = v[..., 0].reshape(1, -1), v[..., 1].reshape(1, -1)
+    col = lambda x: jnp.asarray(x)[:, None]  # noqa: E731
+    wx = vx - col(obstacles.velocity[:, 0])
+    wy = vy - col(obstacles.velocity[:, 1])
+    c, s = col(jnp.cos(obstacles.heading)), col(jnp.sin(obstacles.heading))
+    clear = segment_clearance_xy(
+        col(r0[:, 0]),
+        col(r0[:, 1]),
+        c * wx + s * wy,
+        -s * wx + c * wy,
+        params.horizon,
+        col(a),
+        col(b),
+        col(r_disc),
+        col(sd0),
+        config.vo_newton_iterations,
+    )  # (N, M)
+    return clear.T.reshape(lead + (clear.shape[0],))
 
 
 def forbidden(config: Config, clearance: ArrayLike, in_risk: ArrayLike) -> jax.Array:
