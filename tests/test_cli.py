@@ -156,6 +156,8 @@ def test_missing_file_and_bad_arguments(tmp_path, capsys):
         assert err.count("\n") == 1 and expected in err, (extra, err)
     code, _, err = run_cli(capsys)
     assert code == 2 and err.startswith("error: command line: ")
+    code, _, err = run_cli(capsys, "simulate", "builtin:nope")
+    assert code == 2 and err.startswith("error: builtin:nope: (file): no such")
 
 
 def test_bad_input_never_touches_existing_output(tmp_path, capsys):

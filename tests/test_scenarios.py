@@ -18,7 +18,9 @@ from ttavo_jax.scenarios import (
     ScenarioError,
     apply_overrides,
     build,
+    builtin_scenarios,
     dumps_scenario,
+    load_builtin,
     load_params_file,
     load_scenario,
     noise_key_data,
@@ -68,6 +70,9 @@ def test_paper_scenario_matches_shipped_files():
     assert [o.length for o in spec.obstacles] == [12.0, 4.0, 4.5]
     assert [o.heading_deg for o in spec.obstacles] == [180.0, 90.0, 0.0]
     assert spec.params == {}  # the SPEC §4 defaults are the paper's values
+    assert "paper" in builtin_scenarios() and load_builtin("paper") == spec
+    with pytest.raises(ScenarioError, match=r"^builtin:nope: \(file\): no such"):
+        load_builtin("nope")
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)

@@ -200,7 +200,9 @@ def simulate_spec(spec, record: bool = True):
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from ttavo_jax.scenarios import (
+        BUILTIN_PREFIX,
         apply_overrides,
+        load_builtin,
         load_params_file,
         load_scenario,
         parse_assignment,
@@ -209,7 +211,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
 
     scenario_file = str(args.scenario)
-    spec = load_scenario(scenario_file)
+    if scenario_file.startswith(BUILTIN_PREFIX):
+        spec = load_builtin(scenario_file[len(BUILTIN_PREFIX) :])
+    else:
+        spec = load_scenario(scenario_file)
     overrides = []
     if args.params:
         overrides.append((str(args.params), load_params_file(args.params)))
@@ -217,7 +222,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         overrides.append(("--set", dict(parse_assignment(s) for s in args.set)))
     spec = apply_overrides(spec, scenario_file, overrides, args.planner, args.model)
 
-    out = Path(args.out) if args.out else Path(Path(scenario_file).stem + ".npz")
+    stem = Path(scenario_file.removeprefix(BUILTIN_PREFIX)).stem
+    out = Path(args.out) if args.out else Path(stem + ".npz")
     _check_output(out, "--out")
     plot = Path(args.plot) if args.plot else None
     if plot is not None:
@@ -452,7 +458,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run one scenario file (SPEC §7) closed loop; write the trajectory "
         "(.npz) and print the SPEC §6 metrics.",
     )
-    sim.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    sim.add_argument(
+        "scenario",
+        metavar="SCENARIO.toml",
+        help="scenario file, or builtin:NAME for one shipped with the package "
+        "(builtin:paper)",
+    )
     sim.add_argument("--planner", choices=PLANNERS, help="override the file's planner")
     sim.add_argument(
         "--set",

@@ -549,6 +549,31 @@ def load_scenario(
     return parse_scenario(read_toml(path), path, max_obstacles)
 
 
+BUILTIN_PREFIX = "builtin:"
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenario files shipped in ``ttavo_jax/data`` (e.g. ``paper``)."""
+    from importlib import resources
+
+    data = resources.files("ttavo_jax") / "data"
+    return sorted(p.name[:-5] for p in data.iterdir() if p.name.endswith(".toml"))
+
+
+def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> ScenarioSpec:
+    """A scenario shipped with the package, by name (``builtin:paper`` on the CLI)."""
+    from importlib import resources
+
+    label = BUILTIN_PREFIX + name
+    if name not in builtin_scenarios():
+        known = ", ".join(builtin_scenarios())
+        raise ScenarioError(
+            label, "(file)", f"no such built-in scenario (have: {known})"
+        )
+    text = (resources.files("ttavo_jax") / "data" / f"{name}.toml").read_text()
+    return parse_scenario(tomllib.loads(text), label, max_obstacles)
+
+
 def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
     """The ``[params]`` table of a parameter file (validated key by key).
 
