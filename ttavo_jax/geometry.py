@@ -55,7 +55,12 @@ def obstacle_semi_axes(
 
 
 def ellipse_foot(
-    px: ArrayLike, py: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+    px: ArrayLike,
+    py: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    iterations: int = 8,
+    bisections: int = 6,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Signed distance and closest boundary point of an axis-aligned ellipse.
 
@@ -66,7 +71,10 @@ def ellipse_foot(
     from u₀ = max(major·|y₀| − (major² − minor²), minor·|y₁|), where the function is
     ≥ 0: being convex and decreasing, Newton converges monotonically from there. The
     one case the root formula does not cover (on the major axis, inside, where the
-    foot point leaves the axis) is closed-form.
+    foot point leaves the axis) is closed-form. Newton alone can need many steps when
+    u₀ is far left of the root (points near the evolute, elongated ellipses), so the
+    bracket [u₀, ‖(major·y₀, minor·y₁)‖ + minor²] is first halved ``bisections`` times
+    in log space.
 
     Components are passed separately (structure of arrays) and the Newton steps run
     in a ``fori_loop``: both keep XLA's CPU code vectorised (README "Performance").
@@ -74,8 +82,11 @@ def ellipse_foot(
     Args:
         px, py: (…) m, point in the ellipse frame.
         a, b: (…) m, semi-axes along x and y (any order, > 0).
-        iterations: Newton steps (static). 30 reaches float64 round-off for aspect
-            ratios up to 10⁴ (tests/test_geometry.py).
+        iterations: Newton steps (static).
+        bisections: log-space bisection steps before Newton (static). The defaults
+            (6 + 8) reach float64 round-off for aspect ratios to 10³ and distances to
+            30 semi-axes (tests/test_geometry.py); the VO's end-point test uses fewer
+            (``Config.vo_bisections`` + ``vo_newton_iterations``: error < 1e-3 m).
 
     Returns:
         signed distance (…) m (negative inside), foot point x (…) m, y (…) m.
@@ -94,6 +105,24 @@ def ellipse_foot(
     u_ok = u > 0
     u = jnp.where(u_ok, u, 1.0)
     g1_num = jnp.where(u_ok, minor * y1, 0.0)
+
+    def residual(u):
+        g0, g1 = g0_num / (u + c), g1_num / u
+        return g0 * g0 + g1 * g1 - 1.0
+
+    # Bracket: F(lo) ≥ 0 at lo = u₀; F(hi) < 0 at hi = ‖(major·y₀, minor·y₁)‖ + minor²
+    # (there Σ (e_i y_i/(t + e_i²))² < Σ (e_i y_i)²/t² = 1). Halve it in log space,
+    # then Newton from the left end: few steps even when hi/lo is huge.
+    hi = jnp.sqrt(g0_num * g0_num + g1_num * g1_num) + minor * minor
+    hi = jnp.maximum(hi, u)
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = jnp.sqrt(lo * hi)
+        left = residual(mid) >= 0
+        return jnp.where(left, mid, lo), jnp.where(left, hi, mid)
+
+    u, _ = jax.lax.fori_loop(0, bisections, bisect, (u, hi))
 
     def newton(_, u):
         s, r = 1.0 / (u + c), 1.0 / u
@@ -125,7 +154,11 @@ def ellipse_foot(
 
 
 def ellipse_closest_point(
-    point: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+    point: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    iterations: int = 8,
+    bisections: int = 6,
 ) -> tuple[jax.Array, jax.Array]:
     """:func:`ellipse_foot` for (…, 2) points.
 
@@ -133,18 +166,24 @@ def ellipse_closest_point(
         (signed distance (…) m, negative inside; closest boundary point (…, 2) m).
     """
     point = jnp.asarray(point)
-    signed, fx, fy = ellipse_foot(point[..., 0], point[..., 1], a, b, iterations)
+    signed, fx, fy = ellipse_foot(
+        point[..., 0], point[..., 1], a, b, iterations, bisections
+    )
     return signed, jnp.stack([fx, fy], axis=-1)
 
 
 def ellipse_signed_distance(
-    point: ArrayLike, a: ArrayLike, b: ArrayLike, iterations: int = 30
+    point: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    iterations: int = 8,
+    bisections: int = 6,
 ) -> jax.Array:
     """Signed distance (…) m from ``point`` (…, 2) to the ellipse x²/a² + y²/b² ≤ 1.
 
     Negative inside. See :func:`ellipse_closest_point` (SPEC §2, metrics).
     """
-    return ellipse_closest_point(point, a, b, iterations)[0]
+    return ellipse_closest_point(point, a, b, iterations, bisections)[0]
 
 
 def obstacle_signed_distance(
@@ -153,7 +192,7 @@ def obstacle_signed_distance(
     obstacle_heading: ArrayLike,
     length: ArrayLike,
     beam: ArrayLike,
-    iterations: int = 30,
+    iterations: int = 8,
 ) -> jax.Array:
     """Signed distance (…) m from ``point_xy`` to the obstacle planar domain D_obs."""
     a, b = obstacle_semi_axes(length, beam)

@@ -35,7 +35,9 @@ from ttavo_jax.types import (
     PlanOutput,
 )
 from ttavo_jax.vo import (
-    candidate_grid,
+    candidate_headings,
+    candidate_speeds,
+    candidate_velocities,
     forbidden,
     obstacle_frames,
     risk_set,
@@ -184,7 +186,7 @@ class Evasion:
         velocity: (2,) m/s, argmin J over V_safe, or the emergency command.
         has_choice: () bool, V_safe (or the soft-tether set) is non-empty.
         forbidden: (n_c, n_u) bool, V_forb on the evaluated headings.
-        heading_index: (n_c,) int32, fan index j of each evaluated heading (−1: padding).
+        heading_index: (n_c,) int32, fan position of each evaluated heading.
         window_overflow: () bool, more admissible headings than evaluated slots.
         pre_empty: () bool, V_pre = V_adm ∖ V_forb is empty (diagnostics: tells "V_tet
             emptied V_safe" from "no admissible candidate clears the obstacles").
@@ -208,27 +210,29 @@ def evade(
     """Candidate grid, V_adm, V_pre, V_safe and eq. (select) (Algorithm 1, step 4).
 
     With ``config.window_headings = None`` the whole fan is evaluated. Otherwise only
-    the (at most ``window_headings``) admissible headings, picked exactly from the fan
-    in fan order, so the selection and its tie-breaking are unchanged; the rest of the
-    fan cannot be chosen (Δψ_max window). ``window_overflow`` reports a too small
-    window (the caller sizes it from the parameters, see ``window_size``).
+    ``window_headings`` consecutive fan headings starting at the first admissible one:
+    every admissible heading is among them (fan order kept, so the selection and its
+    tie-breaking are unchanged); the rest of the fan cannot be chosen (Δψ_max window).
+    ``window_overflow`` reports a too small window (the caller sizes it from the
+    parameters, see ``window_size``).
     """
-    headings, _, velocities = candidate_grid(config, params, pre.heading_nom)
+    headings = candidate_headings(config, params, pre.heading_nom)
     admissible_h = (
         jnp.abs(wrap(headings - memory.heading_cmd)) <= params.heading_step_max
     )
     n_fan = headings.shape[0]
     if config.window_headings is None:
         index = jnp.arange(n_fan, dtype=jnp.int32)
-        valid = jnp.ones(n_fan, bool)
         overflow = jnp.zeros((), bool)
     else:
+        # The admissible headings are contiguous on the fan (it spans < 2π − 2Δψ_max):
+        # evaluate the window starting at the first one.
         width = min(config.window_headings, n_fan)
-        (index,) = jnp.nonzero(admissible_h, size=width, fill_value=-1)
-        index = index.astype(jnp.int32)
-        valid = index >= 0
-        overflow = jnp.sum(admissible_h) > width
-        velocities = velocities[jnp.maximum(index, 0)]
+        start = jnp.clip(jnp.argmax(admissible_h), 0, n_fan - width)
+        index = (start + jnp.arange(width)).astype(jnp.int32)
+        overflow = jnp.sum(admissible_h) > jnp.sum(admissible_h[index])
+    admissible_h = admissible_h[index]
+    velocities = candidate_velocities(headings[index], candidate_speeds(config, params))
     clear = velocity_clearance(
         config,
         params,
@@ -241,9 +245,7 @@ def evade(
         velocities,
     )
     forb = forbidden(config, clear, pre.in_risk)  # (n_c, n_u)
-    admissible = jnp.broadcast_to(
-        (admissible_h[jnp.maximum(index, 0)] & valid)[:, None], forb.shape
-    )
+    admissible = jnp.broadcast_to(admissible_h[:, None], forb.shape)
     pre_set = admissible & ~forb
     excess = tether_excess(velocities, pre.separation_dir, obs.hrov_velocity, pre.c_xy)
     safe = jnp.where(pre.release, pre_set & (excess <= 0), pre_set)

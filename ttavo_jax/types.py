@@ -44,8 +44,9 @@ class Config:
         planner: ``"tta-vo"`` | ``"planar-vo"`` | ``"basic-vo"``.
         envelope_mode: ``"sampled"`` (paper: max over the N_θ samples) or ``"exact"``
             (true maximum over each boundary ellipse; never smaller).
-        vo_newton_iterations: Newton steps of the point–ellipse distance used at the
-            horizon end-point of each VO segment (VO accuracy setting).
+        vo_newton_iterations, vo_bisections: steps of the point–ellipse distance at
+            the horizon end-point of each VO segment (VO accuracy setting; error
+            < 1e-3 m, see ``geometry.ellipse_foot``).
         vo_margin: m, candidates whose clearance is ≤ this are forbidden. Inside
             SPEC §2's tolerance band [−1e-4, 0.05] m; absorbs the end-point distance's
             round-off so that no decision outside the band is wrong.
@@ -63,7 +64,8 @@ class Config:
     heading_side: str = "starboard"
     planner: str = "tta-vo"
     envelope_mode: str = "sampled"
-    vo_newton_iterations: int = 8
+    vo_newton_iterations: int = 3
+    vo_bisections: int = 5
     vo_margin: float = 0.01
     risk_screening: str = "center"
     emergency: str = "stop"
@@ -257,7 +259,7 @@ class PlanOutput:
         velocity_nom: (2,) m/s, LOS nominal velocity.
         in_risk: (N,) bool, obstacles in the risk set.
         overstretched: () bool, L_prev ≤ d_UH (degenerate envelope).
-        heading_index: (n_c,) int32, fan index of each row of ``forbidden`` (−1 pad).
+        heading_index: (n_c,) int32, fan position of each row of ``forbidden``.
         window_overflow: () bool, ``Config.window_headings`` was too small.
     """
 

@@ -46,7 +46,8 @@ def segment_clearance_xy(
     b: ArrayLike,
     radius: ArrayLike,
     sd0: ArrayLike,
-    iterations: int = 8,
+    iterations: int = 3,
+    bisections: int = 5,
 ) -> jax.Array:
     """:func:`segment_clearance` on separate components (all broadcast together)."""
     r0x, r0y, wx, wy = (jnp.asarray(v) for v in (r0x, r0y, wx, wy))
@@ -62,7 +63,9 @@ def segment_clearance_xy(
     enters = rho_min < 1.0
     inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
 
-    sd_end = ellipse_foot(r0x + horizon * wx, r0y + horizon * wy, a, b, iterations)[0]
+    sd_end = ellipse_foot(
+        r0x + horizon * wx, r0y + horizon * wy, a, b, iterations, bisections
+    )[0]
     speed_sq = wx * wx + wy * wy
     w_ok = speed_sq > 0
     speed = jnp.sqrt(jnp.where(w_ok, speed_sq, 1.0))
@@ -88,7 +91,8 @@ def segment_clearance(
     b: ArrayLike,
     radius: ArrayLike,
     sd0: ArrayLike,
-    iterations: int = 8,
+    iterations: int = 3,
+    bisections: int = 5,
 ) -> jax.Array:
     """Minimum clearance of the relative segment from the expanded domain D̄.
 
@@ -99,7 +103,8 @@ def segment_clearance(
         a, b: () m, semi-axes of D_obs.
         radius: () m, r_disc of the Minkowski-summed disc.
         sd0: () m, signed distance of r0 to D_obs (computed once per obstacle).
-        iterations: Newton steps for the end-point distance (static).
+        iterations, bisections: static steps of the end-point distance
+            (:func:`ellipse_foot`).
 
     Returns:
         (…) m, min_{τ∈[0,T_h]} dist(r(τ), D_obs) − radius, exact whenever the segment
@@ -121,36 +126,46 @@ def segment_clearance(
     )
 
 
-def candidate_grid(
+def candidate_headings(
     config: Config, params: Params, heading_nom: ArrayLike
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Candidate headings, speeds and velocities (SPEC §3.2).
+) -> jax.Array:
+    """(n_h,) rad, ψ_j = ψ_nom − j·Δψ_res (SPEC §3.2).
 
-    Headings ψ_j = ψ_nom − j·Δψ_res, j = 0..N_ψ−1 (starboard), or j = −(N_ψ−1)..N_ψ−1
-    (``heading_side="both"``); speeds u_k = linspace(u_min, u_max, N_u).
-
-    Returns:
-        headings (n_h,) rad, speeds (n_u,) m/s, velocities (n_h, n_u, 2) m/s.
+    j = 0..N_ψ−1 (starboard), or j = −(N_ψ−1)..N_ψ−1 (``heading_side="both"``).
     """
     n = config.heading_samples
     if config.heading_side == "starboard":
         steps = jnp.arange(n)
     else:
         steps = jnp.arange(-(n - 1), n)
-    res = jnp.deg2rad(params.heading_resolution_deg)
-    headings = heading_nom - steps * res
-    frac = (
-        jnp.linspace(0.0, 1.0, config.speed_samples)
-        if config.speed_samples > 1
-        else jnp.zeros(1)
-    )
-    speeds = params.speed_min + frac * (params.speed_max - params.speed_min)
-    velocities = unit(headings)[:, None, :] * speeds[None, :, None]
-    return headings, speeds, velocities
+    return heading_nom - steps * jnp.deg2rad(params.heading_resolution_deg)
+
+
+def candidate_speeds(config: Config, params: Params) -> jax.Array:
+    """(n_u,) m/s, u_k = linspace(u_min, u_max, N_u) (SPEC §3.2)."""
+    if config.speed_samples > 1:
+        frac = jnp.linspace(0.0, 1.0, config.speed_samples)
+    else:
+        frac = jnp.zeros(1)
+    return params.speed_min + frac * (params.speed_max - params.speed_min)
+
+
+def candidate_velocities(headings: ArrayLike, speeds: ArrayLike) -> jax.Array:
+    """(n_h, n_u, 2) m/s, u_k (cos ψ_j, sin ψ_j)."""
+    return unit(headings)[:, None, :] * jnp.asarray(speeds)[None, :, None]
+
+
+def candidate_grid(
+    config: Config, params: Params, heading_nom: ArrayLike
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Candidate headings (n_h,) rad, speeds (n_u,) m/s, velocities (n_h, n_u, 2) m/s."""
+    headings = candidate_headings(config, params, heading_nom)
+    speeds = candidate_speeds(config, params)
+    return headings, speeds, candidate_velocities(headings, speeds)
 
 
 def obstacle_frames(
-    obstacles: Obstacles, usv_xy: ArrayLike, iterations: int = 30
+    obstacles: Obstacles, usv_xy: ArrayLike, iterations: int = 8
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Per obstacle: r0 in its frame (N, 2), semi-axes a, b (N,), sd(p_USV, D_obs) (N,)."""
     a, b = obstacle_semi_axes(obstacles.length, obstacles.beam)
@@ -208,6 +223,7 @@ def velocity_clearance(
         col(r_disc),
         col(sd0),
         config.vo_newton_iterations,
+        config.vo_bisections,
     )  # (N, M)
     return clear.T.reshape(lead + (clear.shape[0],))
 
