@@ -1,0 +1,515 @@
+"""Randomised COLREGs encounters for Monte-Carlo sweeps (one scenario per PRNG key).
+
+:func:`generate` draws ONE scenario from a ``jax.random`` key; batch it with
+``jax.vmap`` over keys (:func:`generate_batch`). Scenario ``i`` of a sweep with seed
+``s`` always uses ``fold_in(key(s), i)``, so it does not depend on the sweep size.
+
+What is drawn (ranges in :class:`EncounterSpec`, all uniform):
+
+* the HROV route: it starts at the origin at ``hrov_depth`` and heads along +x at
+  ``hrov_speed``; ``route_turns`` legs of ``leg_length`` each turn by
+  ``turn_angle_deg``; the last leg is long enough for the whole run. The USV starts at
+  the origin at rest (as in the paper's scenario).
+* 1..N vessels (fixed N = ``vessels[1]`` slots, the rest inactive), each with an
+  encounter type relative to the route direction at its CPA time (COLREGs terms, seen
+  from the USV–HROV pair):
+
+  ========================  ==================================  ===================
+  type                      vessel course − route course        speed key
+  ========================  ==================================  ===================
+  ``head-on``               180° ± ``course_spread_deg``         ``speed_head_on``
+  ``crossing-starboard``    +``crossing_course_deg`` (from −y)   ``speed_crossing``
+  ``crossing-port``         −``crossing_course_deg`` (from +y)   ``speed_crossing``
+  ``overtaking``            0° ± spread (pair overtakes it)      ``speed_overtaking``
+  ``overtaken``             0° ± spread (it overtakes the pair)  ``speed_overtaken``
+  ========================  ==================================  ===================
+
+  with length L, beam B = L / ``beam_ratio`` and draft D.
+* CPA-targeted placement: each vessel passes at centre distance ``|miss|`` from the
+  pair's nominal track (the HROV's planned horizontal position p_nom(t)) at time
+  t_cpa. With w = v_obs − v_nom(t_cpa) and n̂ ⊥ w pointing to the route's port side,
+  the vessel is at p_nom(t_cpa) + miss·n̂ at t_cpa, hence at
+  p_obs(0) = p_nom(t_cpa) + miss·n̂ − t_cpa·v_obs initially. ``miss > 0``: the vessel
+  passes on the pair's port side. t_cpa is raised where needed so that the vessel
+  starts at least ``start_distance`` + √3L/2 from the pair (straight-route estimate).
+  With route turns between 0 and t_cpa the placement is exact only for the leg at
+  t_cpa (the relative motion is piecewise linear).
+* an optional constant current (speed ``current_speed``, uniform direction) and
+  obstacle-state noise seen by the planner only (std ``noise_position_std`` m,
+  ``noise_velocity_std`` m/s; its key comes from an integer seed, see
+  :func:`noise_key_from_seed`).
+
+Obstacle headings are drawn in degrees and converted exactly as the scenario-file
+builder does (:func:`ttavo_jax.scenarios.build`), so an exported encounter rebuilds
+into bit-identical arrays.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ttavo_jax.geometry import SQRT3, safe_norm, unit
+from ttavo_jax.scenarios import USV_MODEL_DEFAULTS, ObstacleSpec, ScenarioSpec
+from ttavo_jax.types import Obstacles, Scenario
+
+ENCOUNTER_TYPES = (
+    "head-on",
+    "crossing-starboard",
+    "crossing-port",
+    "overtaking",
+    "overtaken",
+)
+HEAD_ON, CROSSING_STARBOARD, CROSSING_PORT, OVERTAKING, OVERTAKEN = range(5)
+
+# Inactive obstacle slots, as the scenario-file builder pads them.
+PAD_POSITION = (1e6, 1e6, 0.0)
+PAD_DIMS = (1.0, 1.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class EncounterSpec:
+    """Static generator settings (hashable); ranges are (low, high), drawn uniformly.
+
+    Attributes:
+        encounter: encounter types drawn (uniformly, per vessel) — one or several of
+            :data:`ENCOUNTER_TYPES`; ``("mix",)`` is not used here (the sweep file's
+            ``"mix"`` maps to all five).
+        vessels: (min, max) vessel count; max is the slot count N.
+        length: m, vessel length L.
+        beam_ratio: L/B.
+        draft: m, D.
+        miss_distance: m, |centre miss distance| at CPA from the nominal track; the
+            side (port/starboard) is drawn with equal probability.
+        cpa_time: s, time of the CPA.
+        start_distance: m, minimum initial distance of the vessel's domain from the
+            pair (t_cpa is raised to satisfy it).
+        speed_head_on, speed_crossing, speed_overtaking, speed_overtaken: m/s.
+        course_spread_deg: ± course spread of head-on / overtaking / overtaken, deg.
+        crossing_course_deg: course offset range of crossing vessels, deg.
+        route_turns: (min, max) number of route turns; R = max + 2 waypoint slots.
+        turn_angle_deg: route turn angle (positive: to port), deg.
+        leg_length: m, length of each leg before the last.
+        hrov_depth: m, HROV depth below the surface (positive).
+        hrov_speed: m/s.
+        current_speed: m/s, constant current magnitude (direction uniform).
+        noise_position_std: m, obstacle position noise std seen by the planner.
+        noise_velocity_std: m/s, obstacle velocity noise std seen by the planner.
+        surge_time_constant, heading_time_constant, yaw_rate_max: first-order USV
+            model (s, s, rad/s), fixed.
+    """
+
+    encounter: tuple[str, ...] = ENCOUNTER_TYPES
+    vessels: tuple[int, int] = (1, 3)
+    length: tuple[float, float] = (4.0, 30.0)
+    beam_ratio: tuple[float, float] = (2.5, 4.0)
+    draft: tuple[float, float] = (0.5, 3.0)
+    miss_distance: tuple[float, float] = (0.0, 30.0)
+    cpa_time: tuple[float, float] = (30.0, 80.0)
+    start_distance: float = 40.0
+    speed_head_on: tuple[float, float] = (0.5, 2.5)
+    speed_crossing: tuple[float, float] = (0.5, 2.5)
+    speed_overtaking: tuple[float, float] = (0.1, 0.6)
+    speed_overtaken: tuple[float, float] = (1.8, 3.0)
+    course_spread_deg: float = 10.0
+    crossing_course_deg: tuple[float, float] = (45.0, 135.0)
+    route_turns: tuple[int, int] = (0, 0)
+    turn_angle_deg: tuple[float, float] = (-45.0, 45.0)
+    leg_length: tuple[float, float] = (60.0, 120.0)
+    hrov_depth: tuple[float, float] = (15.0, 15.0)
+    hrov_speed: tuple[float, float] = (1.2, 1.2)
+    current_speed: tuple[float, float] = (0.0, 0.0)
+    noise_position_std: tuple[float, float] = (0.0, 0.0)
+    noise_velocity_std: tuple[float, float] = (0.0, 0.0)
+    surge_time_constant: float = USV_MODEL_DEFAULTS["surge_time_constant"]
+    heading_time_constant: float = USV_MODEL_DEFAULTS["heading_time_constant"]
+    yaw_rate_max: float = USV_MODEL_DEFAULTS["yaw_rate_max"]
+
+    def __post_init__(self) -> None:
+        for t in self.encounter:
+            if t not in ENCOUNTER_TYPES:
+                raise ValueError(f"unknown encounter type {t!r}")
+        if not self.encounter:
+            raise ValueError("encounter must name at least one type")
+        lo, hi = self.vessels
+        if not 1 <= lo <= hi:
+            raise ValueError("vessels must satisfy 1 ≤ min ≤ max")
+        lo, hi = self.route_turns
+        if not 0 <= lo <= hi:
+            raise ValueError("route_turns must satisfy 0 ≤ min ≤ max")
+
+    @property
+    def slots(self) -> int:
+        """Obstacle slot count N."""
+        return int(self.vessels[1])
+
+    @property
+    def waypoint_slots(self) -> int:
+        """Route slot count R (turns + start + last)."""
+        return int(self.route_turns[1]) + 2
+
+    def replace(self, **changes: Any) -> EncounterSpec:
+        return dataclasses.replace(self, **changes)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EncounterInfo:
+    """What was drawn for one scenario (the sweep's per-scenario table columns).
+
+    Attributes:
+        n_vessels: () int32, active vessel count (slots 0..n−1).
+        vessel_type: (N,) int32 index into :data:`ENCOUNTER_TYPES` (−1 inactive).
+        length, beam, draft: (N,) m.
+        speed: (N,) m/s.
+        heading_deg: (N,) deg, course (as written to a scenario file).
+        course_rel_deg: (N,) deg, course minus the route course at t_cpa.
+        miss_distance: (N,) m, signed centre miss distance (+ port side).
+        cpa_time: (N,) s, CPA time actually used.
+        route_turns: () int32.
+        hrov_depth: () m, positive.
+        hrov_speed: () m/s.
+        current: (2,) m/s.
+        noise_std: (2,) position m, velocity m/s.
+        noise_seed: () uint32, the scenario file's ``[noise] seed``.
+    """
+
+    n_vessels: jax.Array
+    vessel_type: jax.Array
+    length: jax.Array
+    beam: jax.Array
+    draft: jax.Array
+    speed: jax.Array
+    heading_deg: jax.Array
+    course_rel_deg: jax.Array
+    miss_distance: jax.Array
+    cpa_time: jax.Array
+    route_turns: jax.Array
+    hrov_depth: jax.Array
+    hrov_speed: jax.Array
+    current: jax.Array
+    noise_std: jax.Array
+    noise_seed: jax.Array
+
+
+def noise_key_from_seed(seed: jax.Array) -> jax.Array:
+    """(2,) uint32 raw key data of a uint32 noise seed: [0, seed].
+
+    The one seed→key mapping shared with the scenario files: it equals
+    :func:`ttavo_jax.scenarios.noise_key_data` (``[seed >> 32, seed & 0xffffffff]``)
+    and ``jax.random.key_data(jax.random.PRNGKey(seed))`` for threefry keys.
+    """
+    seed = jnp.asarray(seed, jnp.uint32)
+    return jnp.stack([jnp.zeros((), jnp.uint32), seed])
+
+
+def scenario_key(seed: int, index: jax.Array) -> jax.Array:
+    """PRNG key of scenario ``index`` of a sweep with ``seed``."""
+    return jax.random.fold_in(jax.random.key(seed), index)
+
+
+def _uniform(key: jax.Array, bounds, shape=(), dtype=None) -> jax.Array:
+    lo, hi = (float(b) for b in bounds)
+    u = jax.random.uniform(key, shape, dtype)
+    return lo + (hi - lo) * u
+
+
+def _route(spec: EncounterSpec, key: jax.Array, duration: jax.Array, speed, dtype):
+    """Waypoints (R, 2), real count, leg headings (R−1,) rad and cumulative lengths."""
+    n_legs = spec.waypoint_slots - 1
+    k_n, k_turn, k_len = jax.random.split(key, 3)
+    lo, hi = spec.route_turns
+    n_turns = jax.random.randint(k_n, (), lo, hi + 1)
+    legs = jnp.arange(n_legs)
+    turn = jnp.deg2rad(_uniform(k_turn, spec.turn_angle_deg, (n_legs,), dtype))
+    turn = jnp.where((legs >= 1) & (legs <= n_turns), turn, 0.0)
+    heading = jnp.cumsum(turn)
+    leg = _uniform(k_len, spec.leg_length, (n_legs,), dtype)
+    # The last real leg carries the HROV through the whole run (and 50 m beyond).
+    final = speed * duration + 50.0
+    leg = jnp.where(legs < n_turns, leg, jnp.where(legs == n_turns, final, 0.0))
+    steps = leg[:, None] * unit(heading)
+    start = jnp.zeros((1, 2), dtype)
+    route = jnp.concatenate([start, jnp.cumsum(steps, axis=0)], axis=0)
+    cum = jnp.concatenate([jnp.zeros(1, dtype), jnp.cumsum(leg)])
+    return route, n_turns + 2, heading, cum, n_turns
+
+
+def _nominal(route, heading, cum, speed, t):
+    """Nominal (HROV) horizontal position and velocity at time t along the route."""
+    s = speed * t
+    n_legs = heading.shape[0]
+    # Last leg whose start is ≤ s; zero-length padding legs are never selected
+    # because the last real leg is longer than the run.
+    idx = jnp.clip(jnp.sum(cum[1:-1] <= s), 0, n_legs - 1)
+    direction = unit(heading[idx])
+    position = route[idx] + (s - cum[idx]) * direction
+    return position, speed * direction, heading[idx]
+
+
+def generate(
+    spec: EncounterSpec,
+    key: jax.Array,
+    duration: jax.Array,
+    dt: jax.Array,
+    dtype: Any = None,
+) -> tuple[Scenario, EncounterInfo]:
+    """Draw one encounter scenario.
+
+    Args:
+        spec: static generator settings.
+        key: PRNG key of this scenario (:func:`scenario_key`).
+        duration: s, run length (sizes the route's last leg).
+        dt: s, the scenario's Δt.
+        dtype: float dtype (default: JAX's default float).
+
+    Returns:
+        (Scenario with ``spec.slots`` obstacle slots and ``spec.waypoint_slots``
+        route slots, EncounterInfo).
+    """
+    dtype = dtype or jnp.result_type(float)
+    n = spec.slots
+    keys = jax.random.split(key, 16)
+    k = iter(keys)
+
+    # HROV, route, environment.
+    depth = _uniform(next(k), spec.hrov_depth, (), dtype)
+    hrov_speed = _uniform(next(k), spec.hrov_speed, (), dtype)
+    route, route_count, leg_heading, cum, n_turns = _route(
+        spec, next(k), jnp.asarray(duration, dtype), hrov_speed, dtype
+    )
+    current_speed = _uniform(next(k), spec.current_speed, (), dtype)
+    current_dir = _uniform(next(k), (0.0, 2 * math.pi), (), dtype)
+    # Exact zeros without a current (no −0.0, which a scenario file cannot hold).
+    current = jnp.where(current_speed > 0, current_speed * unit(current_dir), 0.0)
+    noise_std = jnp.stack(
+        [
+            _uniform(next(k), spec.noise_position_std, (), dtype),
+            _uniform(next(k), spec.noise_velocity_std, (), dtype),
+        ]
+    )
+    noise_seed = jax.random.bits(next(k), (), jnp.uint32)
+
+    # Vessels.
+    lo, hi = spec.vessels
+    n_vessels = jax.random.randint(next(k), (), lo, hi + 1)
+    active = jnp.arange(n) < n_vessels
+    allowed = jnp.asarray([ENCOUNTER_TYPES.index(t) for t in spec.encounter])
+    kind = allowed[jax.random.randint(next(k), (n,), 0, len(spec.encounter))]
+    length = _uniform(next(k), spec.length, (n,), dtype)
+    beam = length / _uniform(next(k), spec.beam_ratio, (n,), dtype)
+    draft = _uniform(next(k), spec.draft, (n,), dtype)
+
+    u = jax.random.uniform(next(k), (3, n), dtype)  # speed, course, side
+    speed_lo = jnp.asarray(
+        [
+            spec.speed_head_on[0],
+            spec.speed_crossing[0],
+            spec.speed_crossing[0],
+            spec.speed_overtaking[0],
+            spec.speed_overtaken[0],
+        ],
+        dtype,
+    )[kind]
+    speed_hi = jnp.asarray(
+        [
+            spec.speed_head_on[1],
+            spec.speed_crossing[1],
+            spec.speed_crossing[1],
+            spec.speed_overtaking[1],
+            spec.speed_overtaken[1],
+        ],
+        dtype,
+    )[kind]
+    speed = speed_lo + (speed_hi - speed_lo) * u[0]
+    spread = spec.course_spread_deg * (2 * u[1] - 1)
+    c_lo, c_hi = spec.crossing_course_deg
+    crossing = c_lo + (c_hi - c_lo) * u[1]
+    course_rel = jnp.select(
+        [kind == HEAD_ON, kind == CROSSING_STARBOARD, kind == CROSSING_PORT],
+        [180.0 + spread, crossing, -crossing],
+        spread,
+    ).astype(dtype)
+    side = jnp.where(u[2] < 0.5, 1.0, -1.0).astype(dtype)
+    miss = side * _uniform(next(k), spec.miss_distance, (n,), dtype)
+    t_draw = _uniform(next(k), spec.cpa_time, (n,), dtype)
+
+    def place(course_rel_i, speed_i, miss_i, t_i, length_i):
+        # The route course at the drawn CPA time fixes the vessel's course.
+        _, _, route_course = _nominal(route, leg_heading, cum, hrov_speed, t_i)
+        heading_deg = jnp.rad2deg(route_course) + course_rel_i
+        heading_deg = jnp.remainder(heading_deg + 180.0, 360.0) - 180.0
+        heading = jnp.deg2rad(heading_deg)  # as scenarios.build converts it
+        velocity = speed_i * unit(heading)
+        _, v_nom, _ = _nominal(route, leg_heading, cum, hrov_speed, t_i)
+        w = velocity - v_nom
+        w_norm = safe_norm(w)
+        w_ok = w_norm > 1e-6
+        n_hat = jnp.where(
+            w_ok, jnp.stack([-w[1], w[0]]) / jnp.where(w_ok, w_norm, 1.0), 0.0
+        )
+        route_dir = unit(route_course)
+        n_hat = jnp.where(w_ok, n_hat, jnp.stack([-route_dir[1], route_dir[0]]))
+        port = route_dir[0] * n_hat[1] - route_dir[1] * n_hat[0]
+        n_hat = jnp.where(port < 0, -n_hat, n_hat)
+        # Start outside start_distance (+ the domain's half-length) of the pair.
+        clear = spec.start_distance + SQRT3 * length_i / 2
+        t_min = jnp.sqrt(jnp.maximum(clear**2 - miss_i**2, 0.0)) / jnp.where(
+            w_ok, w_norm, 1.0
+        )
+        t_cpa = jnp.maximum(t_i, t_min)
+        p_nom, _, _ = _nominal(route, leg_heading, cum, hrov_speed, t_cpa)
+        p0 = p_nom + miss_i * n_hat - t_cpa * velocity
+        return heading_deg, heading, velocity, p0, t_cpa
+
+    heading_deg, heading, velocity, p0, t_cpa = jax.vmap(place)(
+        course_rel, speed, miss, t_draw, length
+    )
+
+    pad_pos = jnp.asarray(PAD_POSITION, dtype)
+    position = jnp.concatenate([p0, jnp.zeros((n, 1), dtype)], axis=-1)
+    position = jnp.where(active[:, None], position, pad_pos)
+
+    def masked(x, fill):
+        return jnp.where(active, x, jnp.asarray(fill, x.dtype))
+
+    heading_deg = masked(heading_deg, 0.0)
+    speed = masked(speed, 0.0)
+    heading = jnp.deg2rad(heading_deg)
+    velocity = speed[:, None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
+    obstacles = Obstacles(
+        position=position,
+        velocity=velocity,
+        heading=heading,
+        length=masked(length, PAD_DIMS[0]),
+        beam=masked(beam, PAD_DIMS[1]),
+        draft=masked(draft, PAD_DIMS[2]),
+        active=active,
+    )
+    hrov_position = jnp.stack(
+        [jnp.zeros((), dtype), jnp.zeros((), dtype), -depth]
+    ).astype(dtype)
+    scenario = Scenario(
+        dt=jnp.asarray(dt, dtype),
+        usv_position=jnp.zeros(3, dtype),
+        hrov_position=hrov_position,
+        route=route.astype(dtype),
+        route_count=jnp.asarray(route_count, jnp.int32),
+        hrov_speed=hrov_speed,
+        obstacles=obstacles,
+        current=current,
+        obstacle_noise=noise_std,
+        noise_key=noise_key_from_seed(noise_seed),
+        surge_time_constant=jnp.asarray(spec.surge_time_constant, dtype),
+        heading_time_constant=jnp.asarray(spec.heading_time_constant, dtype),
+        yaw_rate_max=jnp.asarray(spec.yaw_rate_max, dtype),
+    )
+    info = EncounterInfo(
+        n_vessels=n_vessels.astype(jnp.int32),
+        vessel_type=jnp.where(active, kind, -1).astype(jnp.int32),
+        length=masked(length, jnp.nan),
+        beam=masked(beam, jnp.nan),
+        draft=masked(draft, jnp.nan),
+        speed=masked(speed, jnp.nan),
+        heading_deg=masked(heading_deg, jnp.nan),
+        course_rel_deg=masked(course_rel, jnp.nan),
+        miss_distance=masked(miss, jnp.nan),
+        cpa_time=masked(t_cpa, jnp.nan),
+        route_turns=n_turns.astype(jnp.int32),
+        hrov_depth=depth,
+        hrov_speed=hrov_speed,
+        current=current,
+        noise_std=noise_std,
+        noise_seed=noise_seed,
+    )
+    return scenario, info
+
+
+def generate_batch(
+    spec: EncounterSpec,
+    seed: int,
+    indices: Any,
+    duration: float,
+    dt: float,
+    dtype: Any = None,
+) -> tuple[Scenario, EncounterInfo]:
+    """Scenarios ``indices`` of a sweep with ``seed`` (vmapped over keys).
+
+    Returns host (numpy) pytrees with a leading batch axis.
+    """
+    dtype = jnp.dtype(dtype or jnp.result_type(float))
+    indices = jnp.asarray(np.asarray(indices, np.uint32))
+    out = _generate_batch(spec, int(seed), indices, float(duration), float(dt), dtype)
+    return jax.device_get(out)
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "seed", "duration", "dt", "dtype"))
+def _generate_batch(spec, seed, indices, duration, dt, dtype):
+    keys = jax.vmap(lambda i: scenario_key(seed, i))(indices)
+    return jax.vmap(lambda key: generate(spec, key, duration, dt, dtype))(keys)
+
+
+def type_names(vessel_type: Any) -> list[str]:
+    """Encounter type names of integer codes (−1 → empty string)."""
+    return [ENCOUNTER_TYPES[int(t)] if t >= 0 else "" for t in np.ravel(vessel_type)]
+
+
+def scenario_spec(
+    scenario: Scenario,
+    info: EncounterInfo,
+    duration: float,
+    planner: str = "tta-vo",
+    model: str = "kinematic",
+    params: dict[str, Any] | None = None,
+) -> ScenarioSpec:
+    """The scenario file of ONE generated encounter (host arrays, no batch axis).
+
+    Floats are written as the float64 value of each stored number, so
+    :func:`ttavo_jax.scenarios.build` of the file reproduces the arrays exactly (in
+    the same dtype); only the padding of unused obstacle and route slots may differ,
+    and it does not change any result.
+    """
+    n = int(info.n_vessels)
+    obs = scenario.obstacles
+    obstacles = tuple(
+        ObstacleSpec(
+            length=float(obs.length[i]),
+            beam=float(obs.beam[i]),
+            draft=float(obs.draft[i]),
+            speed=float(info.speed[i]),
+            heading_deg=float(info.heading_deg[i]),
+            position=tuple(float(x) for x in obs.position[i]),
+        )
+        for i in range(n)
+    )
+    route = np.asarray(scenario.route)[: int(scenario.route_count)]
+    return ScenarioSpec(
+        duration=float(duration),
+        dt=float(scenario.dt),
+        usv_position=tuple(float(x) for x in scenario.usv_position),
+        hrov_position=tuple(float(x) for x in scenario.hrov_position),
+        route=tuple((float(x), float(y)) for x, y in route),
+        hrov_speed=float(scenario.hrov_speed),
+        obstacles=obstacles,
+        planner=planner,
+        model=model,
+        params=dict(params or {}),
+        current=tuple(float(c) for c in scenario.current),
+        surge_time_constant=float(scenario.surge_time_constant),
+        heading_time_constant=float(scenario.heading_time_constant),
+        yaw_rate_max=float(scenario.yaw_rate_max),
+        noise_position_std=float(scenario.obstacle_noise[0]),
+        noise_velocity_std=float(scenario.obstacle_noise[1]),
+        noise_seed=int(info.noise_seed),
+    )
+
+
+def take(tree: Any, index: int) -> Any:
+    """Element ``index`` of a batched host pytree."""
+    return jax.tree.map(lambda x: x[index], tree)
