@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ttavo_jax.scenarios import (
     ALL_PARAM_KEYS,
@@ -259,3 +261,26 @@ def test_params_file_and_assignments(tmp_path):
         apply_overrides(spec, "s.toml", [("--set", {"nope": 1})])
     with pytest.raises(ScenarioError, match=r"^--set: tether_length_nominal: .*depth"):
         apply_overrides(spec, "s.toml", [("--set", {"tether_length_nominal": 12})])
+
+
+@given(
+    horizon=st.floats(1e-3, 1e3, allow_nan=False),
+    heading=st.floats(-720.0, 720.0, allow_nan=False),
+    position=st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=3, max_size=3),
+    route=st.lists(
+        st.lists(st.floats(-1e4, 1e4, allow_nan=False), min_size=2, max_size=2),
+        max_size=4,
+    ),
+    seed=st.integers(0, 2**63 - 1),
+)
+@settings(max_examples=60)
+def test_dumps_round_trips_exactly(horizon, heading, position, route, seed):
+    data = mutate(
+        params={"horizon": horizon},
+        obstacle__0__heading_deg=heading,
+        obstacle__0__position=position,
+        hrov__route=[[0.0, 0.0], *route],
+        noise={"seed": seed},
+    )
+    spec = parse_scenario(data)
+    assert parse_scenario(tomllib.loads(dumps_scenario(spec))) == spec
