@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -35,6 +36,14 @@ from ttavo_jax.types import (
 )
 
 SQRT3 = math.sqrt(3.0)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def float64():
+    """Float64 tolerances below; independent of tests/conftest.py's global x64."""
+    with jax.enable_x64(True):
+        yield
+
 
 # A 40 s encounter with a route turn at (30, 0) and a head-on vessel: the literal
 # method goes through modes 0, 1 and 2 and releases tether within the 400 steps.

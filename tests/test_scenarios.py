@@ -36,6 +36,14 @@ from ttavo_jax.types import PARAM_KEYS, STATIC_KEYS, Params
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "sweeps" / "scenarios").glob("*.toml"))
 
+
+@pytest.fixture(scope="module", autouse=True)
+def float64():
+    """Float64 tolerances below; independent of tests/conftest.py's global x64."""
+    with jax.enable_x64(True):
+        yield
+
+
 BASE = {
     "scenario": {"duration": 30.0, "dt": 0.1},
     "usv": {"position": [0.0, 0.0, 0.0]},
