@@ -209,28 +209,35 @@ def noise_key_from_seed(seed: jax.Array) -> jax.Array:
     return jnp.stack([jnp.zeros((), jnp.uint32), seed])
 
 
-def scenario_key(seed: int, index: jax.Array) -> jax.Array:
+def scenario_key(seed: jax.typing.ArrayLike, index: jax.Array) -> jax.Array:
     """PRNG key of scenario ``index`` of a sweep with ``seed``."""
     return jax.random.fold_in(jax.random.key(seed), index)
 
 
-def _uniform(key: jax.Array, bounds, shape=(), dtype=None) -> jax.Array:
-    lo, hi = (float(b) for b in bounds)
-    u = jax.random.uniform(key, shape, dtype)
+def _scale(u: jax.Array, bounds) -> jax.Array:
+    """Uniform draws u ∈ [0, 1) mapped onto [low, high]."""
+    lo, hi = (float(x) for x in bounds)
     return lo + (hi - lo) * u
 
 
-def _route(spec: EncounterSpec, key: jax.Array, duration: jax.Array, speed, dtype):
-    """Waypoints (R, 2), real count, leg headings (R−1,) rad and cumulative lengths."""
+def _integers(u: jax.Array, bounds) -> jax.Array:
+    """Uniform integers in [low, high] from draws u ∈ [0, 1)."""
+    lo, hi = (int(x) for x in bounds)
+    return jnp.clip(jnp.floor(lo + (hi - lo + 1) * u), lo, hi).astype(jnp.int32)
+
+
+def _route(spec: EncounterSpec, u: jax.Array, duration: jax.Array, speed, dtype):
+    """Waypoints (R, 2), real count, leg headings (R−1,) rad, cumulative lengths.
+
+    ``u``: (2·(R−1) + 1,) uniform draws.
+    """
     n_legs = spec.waypoint_slots - 1
-    k_n, k_turn, k_len = jax.random.split(key, 3)
-    lo, hi = spec.route_turns
-    n_turns = jax.random.randint(k_n, (), lo, hi + 1)
+    n_turns = _integers(u[0], spec.route_turns)
     legs = jnp.arange(n_legs)
-    turn = jnp.deg2rad(_uniform(k_turn, spec.turn_angle_deg, (n_legs,), dtype))
+    turn = jnp.deg2rad(_scale(u[1 : 1 + n_legs], spec.turn_angle_deg))
     turn = jnp.where((legs >= 1) & (legs <= n_turns), turn, 0.0)
     heading = jnp.cumsum(turn)
-    leg = _uniform(k_len, spec.leg_length, (n_legs,), dtype)
+    leg = _scale(u[1 + n_legs : 1 + 2 * n_legs], spec.leg_length)
     # The last real leg carries the HROV through the whole run (and 50 m beyond).
     final = speed * duration + 50.0
     leg = jnp.where(legs < n_turns, leg, jnp.where(legs == n_turns, final, 0.0))
@@ -275,38 +282,35 @@ def generate(
     """
     dtype = dtype or jnp.result_type(float)
     n = spec.slots
-    keys = jax.random.split(key, 16)
-    k = iter(keys)
+    # Few random calls (each one is a threefry block in the compiled program).
+    k_scalar, k_route, k_vessel, k_seed = jax.random.split(key, 4)
+    u0 = jax.random.uniform(k_scalar, (7,), dtype)
+    ur = jax.random.uniform(k_route, (2 * (spec.waypoint_slots - 1) + 1,), dtype)
+    uv = jax.random.uniform(k_vessel, (9, n), dtype)
+    noise_seed = jax.random.bits(k_seed, (), jnp.uint32)
 
     # HROV, route, environment.
-    depth = _uniform(next(k), spec.hrov_depth, (), dtype)
-    hrov_speed = _uniform(next(k), spec.hrov_speed, (), dtype)
+    depth = _scale(u0[0], spec.hrov_depth)
+    hrov_speed = _scale(u0[1], spec.hrov_speed)
     route, route_count, leg_heading, cum, n_turns = _route(
-        spec, next(k), jnp.asarray(duration, dtype), hrov_speed, dtype
+        spec, ur, jnp.asarray(duration, dtype), hrov_speed, dtype
     )
-    current_speed = _uniform(next(k), spec.current_speed, (), dtype)
-    current_dir = _uniform(next(k), (0.0, 2 * math.pi), (), dtype)
+    current_speed = _scale(u0[2], spec.current_speed)
+    current_dir = _scale(u0[3], (0.0, 2 * math.pi))
     # Exact zeros without a current (no −0.0, which a scenario file cannot hold).
     current = jnp.where(current_speed > 0, current_speed * unit(current_dir), 0.0)
     noise_std = jnp.stack(
-        [
-            _uniform(next(k), spec.noise_position_std, (), dtype),
-            _uniform(next(k), spec.noise_velocity_std, (), dtype),
-        ]
+        [_scale(u0[4], spec.noise_position_std), _scale(u0[5], spec.noise_velocity_std)]
     )
-    noise_seed = jax.random.bits(next(k), (), jnp.uint32)
 
     # Vessels.
-    lo, hi = spec.vessels
-    n_vessels = jax.random.randint(next(k), (), lo, hi + 1)
+    n_vessels = _integers(u0[6], spec.vessels)
     active = jnp.arange(n) < n_vessels
     allowed = jnp.asarray([ENCOUNTER_TYPES.index(t) for t in spec.encounter])
-    kind = allowed[jax.random.randint(next(k), (n,), 0, len(spec.encounter))]
-    length = _uniform(next(k), spec.length, (n,), dtype)
-    beam = length / _uniform(next(k), spec.beam_ratio, (n,), dtype)
-    draft = _uniform(next(k), spec.draft, (n,), dtype)
-
-    u = jax.random.uniform(next(k), (3, n), dtype)  # speed, course, side
+    kind = allowed[_integers(uv[0], (0, len(spec.encounter) - 1))]
+    length = _scale(uv[1], spec.length)
+    beam = length / _scale(uv[2], spec.beam_ratio)
+    draft = _scale(uv[3], spec.draft)
     speed_lo = jnp.asarray(
         [
             spec.speed_head_on[0],
@@ -327,18 +331,17 @@ def generate(
         ],
         dtype,
     )[kind]
-    speed = speed_lo + (speed_hi - speed_lo) * u[0]
-    spread = spec.course_spread_deg * (2 * u[1] - 1)
-    c_lo, c_hi = spec.crossing_course_deg
-    crossing = c_lo + (c_hi - c_lo) * u[1]
+    speed = speed_lo + (speed_hi - speed_lo) * uv[4]
+    spread = spec.course_spread_deg * (2 * uv[5] - 1)
+    crossing = _scale(uv[5], spec.crossing_course_deg)
     course_rel = jnp.select(
         [kind == HEAD_ON, kind == CROSSING_STARBOARD, kind == CROSSING_PORT],
         [180.0 + spread, crossing, -crossing],
         spread,
     ).astype(dtype)
-    side = jnp.where(u[2] < 0.5, 1.0, -1.0).astype(dtype)
-    miss = side * _uniform(next(k), spec.miss_distance, (n,), dtype)
-    t_draw = _uniform(next(k), spec.cpa_time, (n,), dtype)
+    side = jnp.where(uv[6] < 0.5, 1.0, -1.0).astype(dtype)
+    miss = side * _scale(uv[7], spec.miss_distance)
+    t_draw = _scale(uv[8], spec.cpa_time)
 
     def place(course_rel_i, speed_i, miss_i, t_i, length_i):
         # The route course at the drawn CPA time fixes the vessel's course.
@@ -445,11 +448,13 @@ def generate_batch(
     """
     dtype = jnp.dtype(dtype or jnp.result_type(float))
     indices = jnp.asarray(np.asarray(indices, np.uint32))
-    out = _generate_batch(spec, int(seed), indices, float(duration), float(dt), dtype)
+    seed = jnp.asarray(np.uint32(seed))
+    duration, dt = jnp.asarray(duration, dtype), jnp.asarray(dt, dtype)
+    out = _generate_batch(spec, seed, indices, duration, dt, dtype)
     return jax.device_get(out)
 
 
-@functools.partial(jax.jit, static_argnames=("spec", "seed", "duration", "dt", "dtype"))
+@functools.partial(jax.jit, static_argnames=("spec", "dtype"))
 def _generate_batch(spec, seed, indices, duration, dt, dtype):
     keys = jax.vmap(lambda i: scenario_key(seed, i))(indices)
     return jax.vmap(lambda key: generate(spec, key, duration, dt, dtype))(keys)

@@ -47,7 +47,9 @@ def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float,
     denom = 1 + z2 / n
     center = (p + z2 / (2 * n)) / denom
     half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    return max(0.0, center - half), min(1.0, center + half)
+    lo = 0.0 if successes == 0 else max(0.0, center - half)  # exact bounds at 0, n
+    hi = 1.0 if successes == n else min(1.0, center + half)
+    return lo, hi
 
 
 def mcnemar_exact(b: int, c: int) -> float:

@@ -967,6 +967,10 @@ def _csv_cell(text: str) -> str:
     return text
 
 
+# Traced parameter columns are prefixed: ``tether_length_max`` is both a parameter
+# (L_max) and a metric (the largest L reached).
+PARAM_COLUMN_PREFIX = "param_"
+
 METRIC_COLUMNS = (
     "safe",
     "d_bd_min",
@@ -1048,7 +1052,7 @@ def results_columns(result: SweepResult) -> tuple[list[str], list[list[str]]]:
         + list(METRIC_COLUMNS)
         + [f"d_bd_min_{i + 1}" for i in range(n_slots)]
         + ["critical_vessel", "critical_type", "failure"]
-        + list(PARAM_KEYS)
+        + [PARAM_COLUMN_PREFIX + k for k in PARAM_KEYS]
     )
     rows: list[list[str]] = []
     scen_text = {k: [_fmt(v, digits) for v in col] for k, col in scen_cols.items()}
