@@ -123,12 +123,12 @@ def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
     order = jnp.argsort(~need, stable=True).astype(jnp.int32)
     order = jnp.concatenate([order, jnp.full(capacity, batch, jnp.int32)])
     n_need = jnp.sum(need)
-    dtype = pre.v_nom.dtype
+    # Built from per-scenario arrays so that, under shard_map, they vary like them.
     init = (
-        jnp.zeros((batch, 2), dtype),
-        jnp.zeros(batch, bool),
-        jnp.zeros(batch, bool),
-        jnp.zeros(batch, bool),
+        jnp.zeros_like(pre.v_nom),
+        jnp.zeros_like(need),
+        jnp.zeros_like(need),
+        jnp.zeros_like(need),
     )
     evade_b = jax.vmap(functools.partial(evade, config))
 
