@@ -98,7 +98,7 @@ def ellipse_foot(
     p0 = jnp.where(swap, py, px)
     p1 = jnp.where(swap, px, py)
     y0, y1 = jnp.abs(p0), jnp.abs(p1)
-    c = major * major - minor * minor
+    c = (major - minor) * (major + minor)  # exactly 0 for a circle, also under jit
     g0_num = major * y0
     # Root formula (y1 > 0, or y1 = 0 with the foot point on the axis).
     u = jnp.maximum(g0_num - c, minor * y1)

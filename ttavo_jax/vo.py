@@ -60,7 +60,7 @@ def segment_clearance_xy(
     qx, qy = q0x + tau_c * q1x, q0y + tau_c * q1y
     rho_sq = qx * qx + qy * qy
     rho_min = jnp.where(rho_sq > 0, jnp.sqrt(jnp.where(rho_sq > 0, rho_sq, 1.0)), 0.0)
-    enters = rho_min < 1.0
+    enters = rho_min <= 1.0  # touching counts: clearance −radius
     inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
 
     sd_end = ellipse_foot(
@@ -76,9 +76,14 @@ def segment_clearance_xy(
     sign = jnp.where(s < 0, -1.0, 1.0) / support
     tx, ty = sign * a * a * nx, sign * b * b * ny
     tau_star = ((tx - r0x) * wx + (ty - r0y) * wy) / jnp.where(w_ok, speed_sq, 1.0)
-    interior = w_ok & (line_dist > 0) & (tau_star > 0) & (tau_star < horizon)
+    # The line misses or touches D_obs (line_dist ≥ 0, up to round-off: a grazing
+    # path must not fall through to the end-points) and its closest point is inside
+    # the horizon.
+    touch_tol = 1e-5 * (jnp.abs(s) + support)
+    interior = w_ok & (line_dist >= -touch_tol) & (tau_star > 0) & (tau_star < horizon)
     outside_value = jnp.minimum(
-        jnp.minimum(sd0, sd_end), jnp.where(interior, line_dist, jnp.inf)
+        jnp.minimum(sd0, sd_end),
+        jnp.where(interior, jnp.maximum(line_dist, 0.0), jnp.inf),
     )
     return jnp.where(enters, inside_value, outside_value) - radius
 
@@ -107,9 +112,12 @@ def segment_clearance(
             (:func:`ellipse_foot`).
 
     Returns:
-        (…) m, min_{τ∈[0,T_h]} dist(r(τ), D_obs) − radius, exact whenever the segment
-        stays outside D_obs; when it enters D_obs a negative upper bound
-        (ρ_min − 1)·min(a, b) − radius, ρ_min < 1 its minimum normalised radius.
+        (…) m, min_{τ∈[0,T_h]} dist(r(τ), D_obs) − radius when the segment stays
+        outside D_obs: closed form, except when the minimum is at the horizon
+        end-point, whose distance has the accuracy of ``iterations``/``bisections``
+        (< 1e-3 m at the defaults, round-off with ``ellipse_foot``'s defaults). When
+        the segment touches or enters D_obs, a negative upper bound
+        (ρ_min − 1)·min(a, b) − radius, ρ_min ≤ 1 its minimum normalised radius.
     """
     r0, w = jnp.asarray(r0), jnp.asarray(rel_velocity)
     return segment_clearance_xy(
@@ -123,6 +131,7 @@ def segment_clearance(
         radius,
         sd0,
         iterations,
+        bisections,
     )
 
 

@@ -1,0 +1,150 @@
+"""Test configuration: float64, deterministic hypothesis, shared scenario builders.
+
+``jax_numpy_rank_promotion`` is deliberately left at its default ("allow"): with
+"raise" the kernels fail, because several broadcast operands of different ranks
+implicitly — ``geometry.to_body`` (scalar heading, batched vectors: (1,) with
+(…, 1)), ``envelope.layer_depths`` ((N, 1) · (N_z,)), ``envelope.cross_section``
+((…, 1) · (2,)), ``envelope.boundary_points``, ``envelope.disc_radius``,
+``vo.obstacle_frames`` and ``vo.risk_set`` ((2,) − (N, 2)), ``tether.tether_excess``
+((n_h, n_u, 2) − (2,)), and hence ``planner.plan_step``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+
+jax.config.update("jax_enable_x64", True)
+
+settings.register_profile(
+    "ci",
+    deadline=None,
+    derandomize=True,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.load_profile("ci")
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """A fresh, fixed-seed generator per test (deterministic CI)."""
+    return np.random.default_rng(20240613)
+
+
+# ------------------------------------------------------------------ scenario builders
+def make_obstacles(position, velocity, heading, length, beam, draft, active, dtype):
+    """Obstacles from array-likes (N slots, or (B, N) for a batch)."""
+    from ttavo_jax.types import Obstacles
+
+    f = lambda x: jnp.asarray(np.asarray(x, float), dtype)  # noqa: E731
+    return Obstacles(
+        position=f(position),
+        velocity=f(velocity),
+        heading=f(heading),
+        length=f(length),
+        beam=f(beam),
+        draft=f(draft),
+        active=jnp.asarray(np.asarray(active, bool)),
+    )
+
+
+def make_state(state: dict, dtype=jnp.float64):
+    """(Observation, PlannerMemory) from a dict of NumPy arrays (see random_states)."""
+    from ttavo_jax.types import Observation, PlannerMemory
+
+    f = lambda x: jnp.asarray(np.asarray(x, float), dtype)  # noqa: E731
+    obstacles = make_obstacles(
+        state["obs_position"],
+        state["obs_velocity"],
+        state["obs_heading"],
+        state["obs_length"],
+        state["obs_beam"],
+        state["obs_draft"],
+        state["obs_active"],
+        dtype,
+    )
+    obs = Observation(
+        usv_position=f(state["usv_position"]),
+        usv_velocity=f(state["usv_velocity"]),
+        hrov_position=f(state["hrov_position"]),
+        hrov_velocity=f(state["hrov_velocity"]),
+        route_direction=f(state["route_direction"]),
+        obstacles=obstacles,
+    )
+    memory = PlannerMemory(
+        tether_length=f(state["tether_length"]),
+        heading_cmd=f(state["heading_cmd"]),
+        separation_dir=f(state["separation_dir"]),
+    )
+    return obs, memory
+
+
+def random_states(rng: np.random.Generator, n: int, n_obs: int = 3) -> dict:
+    """A batch of n random planner states (leading axis n), NumPy float64.
+
+    The USV sits near the origin, the HROV 0-20 m away horizontally and 5-25 m deep,
+    obstacles 15-45 m away (biased towards the nominal heading so that many states are
+    evasive), L_prev between 0.8·d_UH and 1.4·d_UH, ψ_cmd_prev near the LOS heading.
+    """
+    usv = np.zeros((n, 3))
+    usv[:, :2] = rng.uniform(-5, 5, (n, 2))
+    bearing = rng.uniform(-np.pi, np.pi, n)
+    rad = rng.uniform(0, 20, n)
+    rad[rng.random(n) < 0.05] = 0.0
+    hrov = usv + np.stack(
+        [rad * np.cos(bearing), rad * np.sin(bearing), -rng.uniform(5, 25, n)], -1
+    )
+    heading_nom = np.where(rad > 0, bearing, 0.0)
+    route = np.stack([np.cos(heading_nom), np.sin(heading_nom)], -1)
+    speed_usv = rng.uniform(0, 1.3, n)
+    psi_usv = heading_nom + rng.uniform(-0.3, 0.3, n)
+    d_uh = np.linalg.norm(hrov - usv, axis=1)
+    obs_bearing = heading_nom[:, None] + rng.normal(0, 0.8, (n, n_obs))
+    obs_dist = rng.uniform(15, 45, (n, n_obs))
+    obs_pos = np.zeros((n, n_obs, 3))
+    obs_pos[..., 0] = usv[:, None, 0] + obs_dist * np.cos(obs_bearing)
+    obs_pos[..., 1] = usv[:, None, 1] + obs_dist * np.sin(obs_bearing)
+    obs_heading = rng.uniform(-np.pi, np.pi, (n, n_obs))
+    obs_speed = rng.uniform(0, 1.5, (n, n_obs))
+    sep = rng.normal(size=(n, 2))
+    return dict(
+        usv_position=usv,
+        usv_velocity=speed_usv[:, None]
+        * np.stack([np.cos(psi_usv), np.sin(psi_usv)], -1),
+        hrov_position=hrov,
+        hrov_velocity=1.2 * route * (rng.random(n) < 0.8)[:, None],
+        route_direction=route,
+        obs_position=obs_pos,
+        obs_velocity=obs_speed[..., None]
+        * np.stack([np.cos(obs_heading), np.sin(obs_heading)], -1),
+        obs_heading=obs_heading,
+        obs_length=rng.uniform(2, 12, (n, n_obs)),
+        obs_beam=rng.uniform(1, 5, (n, n_obs)),
+        obs_draft=rng.uniform(0.5, 3, (n, n_obs)),
+        obs_active=rng.random((n, n_obs)) < 0.85,
+        tether_length=d_uh * rng.uniform(0.8, 1.4, n),
+        heading_cmd=heading_nom + rng.uniform(-0.12, 0.12, n),
+        separation_dir=sep / np.linalg.norm(sep, axis=1, keepdims=True),
+    )
+
+
+def take(state: dict, i) -> dict:
+    """State i (or a sub-batch) of a batch from random_states."""
+    return {k: v[i] for k, v in state.items()}
+
+
+@pytest.fixture(scope="session")
+def scenario():
+    """Namespace of the scenario builders above."""
+
+    class _S:
+        make_obstacles = staticmethod(make_obstacles)
+        make_state = staticmethod(make_state)
+        random_states = staticmethod(random_states)
+        take = staticmethod(take)
+
+    return _S
