@@ -519,7 +519,7 @@ def test_results_csv_is_tidy_and_complete(smoke_run):
         "## Per encounter type",
     ):
         assert section in text
-    timing = json.loads((smoke_run / "timing.json").read_text())
+    (timing,) = json.loads((smoke_run / "timing.json").read_text())["sessions"]
     assert len(timing["groups"]) == 2 and all(
         g["compile_s"] > 0 for g in timing["groups"]
     )

@@ -13,6 +13,7 @@ import dataclasses
 import io
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from ttavo_jax.encounters import ENCOUNTER_TYPES
 from ttavo_jax.scenarios import PARAM_DEFAULTS, STATIC_DEFAULTS, atomic_write
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+MARGINAL = 0.5  # m, a tether-domain breach shallower than this is "marginal"
 
 # The published method: tta-vo, the paper's parameters, the kinematic USV.
 PAPER_SETTINGS: dict[str, Any] = {
@@ -78,6 +80,7 @@ class ReportInputs:
         encounter: (S,) the primary (first) vessel's encounter type.
         critical_type: (P, S) type of the vessel with the smallest d_bd,min.
         n_vessels: (S,) vessel count.
+        source: the sweep file, for the export commands in the report.
     """
 
     name: str
@@ -97,6 +100,7 @@ class ReportInputs:
     encounter: list[str]
     critical_type: np.ndarray
     n_vessels: np.ndarray
+    source: str = ""  # the sweep file ("" or "<…>": the built-in default)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +113,7 @@ class PointStats:
     rate: float
     ci: tuple[float, float]
     domain_failures: int  # d_bd,min ≤ 0
+    domain_marginal: int  # −0.5 m < d_bd,min ≤ 0 (grazing the domain)
     tether_failures: int  # m_tet,min ≤ 0
     both_failures: int
     emergency_runs: int
@@ -136,6 +141,7 @@ def point_stats(inputs: ReportInputs) -> list[PointStats]:
                 rate=k / n,
                 ci=wilson_interval(k, n),
                 domain_failures=int(dom.sum()),
+                domain_marginal=int((dom & (inputs.d_bd_min[j] > -MARGINAL)).sum()),
                 tether_failures=int(tet.sum()),
                 both_failures=int((dom & tet).sum()),
                 emergency_runs=int((inputs.emergency_steps[j] > 0).sum()),
@@ -248,7 +254,7 @@ def safe_rate_figure(stats: Sequence[PointStats], title: str = ""):
 
 def failure_figure(stats: Sequence[PointStats], title: str = ""):
     """Stacked bars per point: domain-only, tether-only and both failures."""
-    fig = _figure(7.5, 0.45 * len(stats) + 1.4)
+    fig = _figure(7.5, 0.45 * len(stats) + 1.8)
     ax = fig.add_subplot()
     y = np.arange(len(stats))[::-1]
     n = np.array([s.n for s in stats], float)
@@ -267,7 +273,7 @@ def failure_figure(stats: Sequence[PointStats], title: str = ""):
     ax.set_yticks(y, [s.label for s in stats])
     ax.set_xlabel("runs [%]")
     ax.set_xlim(0, 100)
-    ax.legend(loc="lower right", fontsize=8)
+    fig.legend(loc="outside lower center", ncols=3, fontsize=8)
     ax.set_title(title or "Failure modes per parameter point")
     ax.grid(axis="x", alpha=0.3)
     return fig
@@ -366,15 +372,28 @@ def parameter_figure(inputs: ReportInputs, key: str, title: str = ""):
 
 
 def _parameter_curves(inputs: ReportInputs, key: str) -> dict[str, list]:
-    """{other swept settings → [(value, safe, n), …] sorted by value}."""
+    """{curve name → [(value, safe, n), …] sorted by value}: one curve per setting of
+    the other swept keys, named by its points' label without ``key``'s value."""
     others = [k for k in inputs.swept if k != key]
-    curves: dict[str, list] = {}
+    curves: dict[tuple, list] = {}
+    names: dict[tuple, str] = {}
     for j, s in enumerate(inputs.settings):
-        name = ", ".join(f"{k}={_value_text(s[k])}" for k in others)
-        curves.setdefault(name, []).append(
+        ident = tuple(_value_text(s[k]) for k in others)
+        curves.setdefault(ident, []).append(
             (float(s[key]), int(inputs.safe[j].sum()), int(inputs.safe[j].size))
         )
-    return {k: sorted(v) for k, v in curves.items()}
+        names.setdefault(ident, _strip_key(inputs.labels[j], key))
+    if len(set(names.values())) < len(names):  # ambiguous: spell the settings out
+        names = {i: ", ".join(f"{k}={v}" for k, v in zip(others, i, strict=True))
+                 for i in curves}  # fmt: skip
+    return {names[i]: sorted(v) for i, v in curves.items()}
+
+
+def _strip_key(label: str, key: str) -> str:
+    """A point label without its ``key=value`` part."""
+    out = re.sub(rf"[+,]?{re.escape(key)}=[^+,()]*", "", label)
+    out = out.replace("(,", "(").replace("()", "")
+    return out or label
 
 
 def _colors(n: int) -> list:
@@ -413,14 +432,16 @@ def _ci(ci: tuple[float, float]) -> str:
 def headline_table(stats: Sequence[PointStats]) -> str:
     """Markdown table of every point."""
     rows = [
-        "| point | safe | 95 % CI | d_bd,min ≤ 0 | m_tet,min ≤ 0 | emergency runs "
-        "| hull contact | median d_bd,min [m] | median m_tet,min [m] |",
+        "| point | safe | 95 % CI | d_bd,min ≤ 0 (marginal) | m_tet,min ≤ 0 "
+        "| emergency runs | hull contact | median d_bd,min [m] "
+        "| median m_tet,min [m] |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for s in stats:
         rows.append(
             f"| {s.label} | {_pct(s.rate)} ({s.safe}/{s.n}) | {_ci(s.ci)} | "
-            f"{s.domain_failures} | {s.tether_failures} | {s.emergency_runs} | "
+            f"{s.domain_failures} ({s.domain_marginal}) | {s.tether_failures} | "
+            f"{s.emergency_runs} | "
             f"{s.hull_contacts} | {s.d_bd_median:.2f} | {s.m_tet_median:.2f} |"
         )
     return "\n".join(rows)
@@ -448,6 +469,25 @@ def _critical_table(inputs: ReportInputs, j: int) -> str:
         k = int((crit == t).sum())
         if k:
             rows.append(f"| {t} | {k} | {100 * k / total:.0f} % |")
+    return "\n".join(rows)
+
+
+def _worst_table(inputs: ReportInputs, j: int, count: int = 5) -> str:
+    """The ``count`` runs of point j with the smallest d_bd,min, and their export."""
+    order = np.argsort(inputs.d_bd_min[j], kind="stable")[:count]
+    src = inputs.source
+    file = "" if not src or src.startswith("<") else f" {src}"
+    rows = [
+        "| scenario | vessels | closest vessel | d_bd,min [m] | m_tet,min [m] "
+        "| export |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in order:
+        rows.append(
+            f"| {s} | {int(inputs.n_vessels[s])} | {inputs.critical_type[j][s]} | "
+            f"{inputs.d_bd_min[j][s]:.2f} | {inputs.m_tet_min[j][s]:.2f} | "
+            f"`ttavo sweep{file} --export {s} --point {j} --out s{s}.toml` |"
+        )
     return "\n".join(rows)
 
 
@@ -517,6 +557,19 @@ def report_text(inputs: ReportInputs, figures: Mapping[str, str]) -> str:
             f"contact (hull clearance ≤ 0). 5 % of its runs have d_bd,min below "
             f"{r.d_bd_p05:.1f} m and m_tet,min below {r.m_tet_p05:.1f} m."
         )
+        if r.domain_failures:
+            lines[-1] += (
+                f" {r.domain_marginal} of the {r.domain_failures} tether-domain "
+                f"breaches are marginal (−{MARGINAL:g} m < d_bd,min ≤ 0)."
+            )
+        emerg = inputs.emergency_steps[ref] > 0
+        if emerg.any() and (~emerg).any():
+            unsafe = ~inputs.safe[ref]
+            lines[-1] += (
+                f" Runs that use the emergency command are unsafe in "
+                f"{_pct(unsafe[emerg].mean())} of cases, the others in "
+                f"{_pct(unsafe[~emerg].mean())}."
+            )
         tr = type_rates(inputs, ref)
         ranked = sorted(tr.items(), key=lambda kv: kv[1][0] / kv[1][1])
         worst, best = ranked[0], ranked[-1]
@@ -528,6 +581,11 @@ def report_text(inputs: ReportInputs, figures: Mapping[str, str]) -> str:
             "the type of the vessel that came closest:",
             "",
             _critical_table(inputs, ref),
+            "",
+            "Its worst encounters (export one to a scenario file and rerun it with "
+            "`ttavo simulate`):",
+            "",
+            _worst_table(inputs, ref),
         ]
     lines.append("")
 

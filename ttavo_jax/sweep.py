@@ -201,7 +201,7 @@ class Sweep:
     """A validated sweep file.
 
     Attributes:
-        name: sweep name (default output directory ``sweep-<name>``).
+        name: sweep name (default output directory ``sweep_out/<name>``).
         source: the file it came from (for messages).
         scenarios: number of generated encounters.
         seed: PRNG seed; scenario i uses ``fold_in(key(seed), i)``.
@@ -695,6 +695,13 @@ def chunk_function(config: Config, model: str, n_steps: int, capacity: int):
     return jax.jit(run)
 
 
+def _load_average() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
 def _take(tree: Any, index: np.ndarray) -> Any:
     return jax.tree.map(lambda x: x[index], tree)
 
@@ -846,11 +853,16 @@ def run_sweep(
             smoothing=0.1,
         )
     timing: dict[str, Any] = {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "device": str(jax.devices()[0]),
+        "cpu_count": os.cpu_count(),
+        "load_average": _load_average(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "dtype": sweep.dtype,
         "chunk_size": batch,
         "capacity": sweep.capacity,
         "n_steps": sweep.n_steps,
+        "runs_stored": done,
         "groups": [],
     }
     results: dict[tuple[int, int], dict] = dict(stored)
@@ -1114,9 +1126,14 @@ def write_results(result: SweepResult, out: Path) -> None:
     arrays["sweep"] = np.asarray(json.dumps(sweep.canonical(), sort_keys=True))
     atomic_write(out / "results.npz", _npz_bytes(arrays))
     report.write_report(out, report_inputs(result))
-    atomic_write(
-        out / "timing.json", (json.dumps(result.timing, indent=1) + "\n").encode()
-    )
+    # timing.json keeps one entry per session (a resumed sweep appends one).
+    sessions = []
+    try:
+        sessions = json.loads((out / "timing.json").read_text())["sessions"]
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    text = json.dumps({"sessions": [*sessions, result.timing]}, indent=1) + "\n"
+    atomic_write(out / "timing.json", text.encode())
 
 
 def report_inputs(result: SweepResult) -> ReportInputs:
@@ -1149,6 +1166,7 @@ def report_inputs(result: SweepResult) -> ReportInputs:
             ]
         ),
         n_vessels=np.asarray(result.info.n_vessels),
+        source=sweep.source,
     )
 
 
@@ -1216,7 +1234,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out",
         metavar="DIR",
-        help="output directory (default sweep-<name>); with --export, the scenario "
+        help="output directory (default sweep_out/<name>); with --export, the scenario "
         "file to write (default: stdout)",
     )
     p.add_argument(
@@ -1283,7 +1301,7 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
             else:
                 sys.stdout.write(text)
             return EXIT_OK
-        out = Path(args.out) if args.out else Path(f"sweep-{sweep.name}")
+        out = Path(args.out) if args.out else Path("sweep_out") / sweep.name
         result = run_sweep(
             sweep, out, resume=args.resume, progress=not args.no_progress
         )
