@@ -1,0 +1,102 @@
+"""Regression: the optimised batch engine decides exactly as the unoptimised step.
+
+The optimised path is ``rollout_batch`` with the heading window sized by
+``planner.window_size`` and a compaction capacity (3) smaller than the batch (16), so
+the evasive scenarios are gathered over several rounds. The reference path is
+``plan_step`` with ``Config()`` (the full 150-heading fan and the full candidate
+grid), called on the observation recorded at each step, with the planner memory
+rebuilt from the previous recorded step (SPEC §7 index rule). Both in float64.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ttavo_jax.bench import encounter_batch, planner_inputs
+from ttavo_jax.geometry import wrap
+from ttavo_jax.planner import plan_step, window_size
+from ttavo_jax.rollout import rollout_batch, windowed
+from ttavo_jax.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL, Config
+
+N_SCENARIOS = 16
+N_STEPS = 300
+CAPACITY = 3
+SEED = 2024
+
+
+@pytest.fixture(scope="module")
+def runs():
+    with jax.enable_x64(True):
+        config, params, scenario = encounter_batch(N_SCENARIOS, jnp.float64, SEED)
+        fast = windowed(config, params)
+        traj, metrics = rollout_batch(
+            fast, params, scenario, N_STEPS, record=True, capacity=CAPACITY
+        )
+        obs, memory = planner_inputs(traj, scenario, params)
+        reference = jax.jit(jax.vmap(functools.partial(plan_step, Config())))
+        outs = []
+        for i in range(N_SCENARIOS):  # one scenario's steps per call
+            take = functools.partial(jax.tree.map, lambda x: x[i])  # noqa: B023
+            step_params = jax.tree.map(
+                lambda x: jnp.broadcast_to(x[i], (N_STEPS,) + x.shape[1:]),  # noqa: B023
+                params,
+            )
+            dt = jnp.broadcast_to(scenario.dt[i], (N_STEPS,))
+            out, _ = reference(step_params, take(obs), take(memory), dt)
+            outs.append(jax.tree.map(np.asarray, out))
+        ref = jax.tree.map(lambda *x: np.stack(x), *outs)
+    return config, fast, params, jax.tree.map(np.asarray, traj), metrics, ref
+
+
+def test_setup_is_the_optimised_path(runs):
+    config, fast, params, traj, metrics, _ = runs
+    assert config == Config()  # paper defaults
+    assert fast.window_headings == window_size(params) < config.heading_samples
+    assert CAPACITY < N_SCENARIOS
+    # the set exercises every mode and the release rule
+    modes = traj.mode
+    for mode in (MODE_NOMINAL, MODE_EVASIVE, MODE_EMERGENCY):
+        assert np.any(modes == mode)
+    assert np.any(traj.release)
+    # steps where more scenarios than the capacity needed the grid: several rounds
+    assert np.max(np.sum(modes != MODE_NOMINAL, axis=0)) > CAPACITY
+
+
+def test_window_never_overflows(runs):
+    *_, metrics, _ = runs
+    np.testing.assert_array_equal(np.asarray(metrics.window_overflow_steps), 0)
+
+
+def test_decisions_identical_to_full_grid_plan_step(runs):
+    *_, traj, _, ref = runs
+    np.testing.assert_array_equal(traj.mode, ref.mode)
+    np.testing.assert_array_equal(traj.release, ref.release)
+    np.testing.assert_array_equal(traj.v_cmd, ref.velocity_cmd)
+    np.testing.assert_array_equal(traj.psi_cmd, ref.heading_cmd)
+    np.testing.assert_array_equal(traj.L_tet, ref.tether_length)
+    np.testing.assert_allclose(traj.r_disc, ref.r_disc, rtol=1e-5, atol=0)
+    np.testing.assert_array_equal(traj.v_nom, ref.velocity_nom)
+    np.testing.assert_array_equal(traj.in_risk, ref.in_risk)
+
+
+def test_reference_forbidden_mask_agrees_on_the_window(runs):
+    """Where v_nom was forbidden, the chosen candidate is outside V_forb of the full
+    grid, and every admissible candidate lies inside the evaluated window."""
+    _, fast, _, traj, _, ref = runs
+    evasive = traj.mode == MODE_EVASIVE
+    assert np.any(evasive)
+    forbidden = ref.forbidden[evasive]  # (S, n_headings, n_speeds)
+    v = traj.v_cmd[evasive]
+    nom = np.arctan2(traj.v_nom[evasive, 1], traj.v_nom[evasive, 0])
+    heading = np.arctan2(v[:, 1], v[:, 0])
+    step = np.deg2rad(0.5)
+    j = np.rint(np.asarray(wrap(nom - heading)) / step).astype(int)
+    speeds = np.linspace(0.1, 1.3, 13)
+    k = np.argmin(np.abs(np.linalg.norm(v, axis=1)[:, None] - speeds), axis=1)
+    assert np.all((0 <= j) & (j < fast.heading_samples))
+    assert not np.any(forbidden[np.arange(j.size), j, k])
