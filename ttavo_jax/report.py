@@ -553,8 +553,9 @@ def report_text(inputs: ReportInputs, figures: Mapping[str, str]) -> str:
             f"(d_bd,min ≤ 0), {only_tet} only the tether-length margin "
             f"(m_tet,min ≤ 0, a taut tether) and {r.both_failures} both; "
             f"{r.emergency_runs} runs ({_pct(r.emergency_runs / r.n)}) use the "
-            f"emergency command at least once and {r.hull_contacts} end with hull "
-            f"contact (hull clearance ≤ 0). 5 % of its runs have d_bd,min below "
+            f"emergency command at least once, and in {r.hull_contacts} a vessel "
+            f"reaches the USV hull (hull clearance ≤ 0). 5 % of its runs have "
+            f"d_bd,min below "
             f"{r.d_bd_p05:.1f} m and m_tet,min below {r.m_tet_p05:.1f} m."
         )
         if r.domain_failures:

@@ -298,7 +298,7 @@ _SCALAR_KEYS = {  # generator scalar keys: lower bound (inclusive unless noted)
 }
 _POSITIVE_SCALARS = ("surge_time_constant", "heading_time_constant", "yaw_rate_max")
 _INT_RANGE_KEYS = {"vessels": 1, "route_turns": 0}
-_GRID_EXTRA = ("planner", "model")
+_RANGE_UPPER = {"crossing_course_deg": 180.0, "turn_angle_deg": 180.0}
 
 
 def _type_name(value: Any) -> str:
@@ -394,11 +394,7 @@ def _parse_generator(ctx: str, table: Mapping[str, Any]) -> EncounterSpec:
             raise SweepError(ctx, "generator.encounter", "must name at least one type")
         types: list[str] = []
         for j, name in enumerate(names):
-            key = (
-                f"generator.encounter[{j}]"
-                if isinstance(raw, list)
-                else ("generator.encounter")
-            )
+            key = "generator.encounter" + (f"[{j}]" if isinstance(raw, list) else "")
             if not isinstance(name, str):
                 raise SweepError(ctx, key, f"expected a string, got {_type_name(name)}")
             if name not in allowed:
@@ -412,6 +408,13 @@ def _parse_generator(ctx: str, table: Mapping[str, Any]) -> EncounterSpec:
     for key, (lower, inclusive) in _RANGE_KEYS.items():
         if key in table:
             values[key] = _range(ctx, f"generator.{key}", table[key], lower, inclusive)
+            upper = _RANGE_UPPER.get(key)
+            if upper is not None and values[key][1] > upper:
+                raise SweepError(
+                    ctx,
+                    f"generator.{key}",
+                    f"must be ≤ {upper:g}, got {values[key][1]:g}",
+                )
     for key, lower in _SCALAR_KEYS.items():
         if key in table:
             x = _number(ctx, f"generator.{key}", table[key])
