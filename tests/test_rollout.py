@@ -21,6 +21,7 @@ from ttavo_jax.rollout import rollout
 from ttavo_jax.scenarios import (
     build,
     load_trajectory,
+    paper_scenario,
     parse_scenario,
     save_trajectory,
     trajectory_arrays,
@@ -359,3 +360,16 @@ def test_noise_and_current_are_applied(kinematic):
     np.testing.assert_allclose(
         tr["v_usv"][1:], tr["v_cmd"][:-1] + np.array([0.0, 0.05]), atol=1e-12
     )
+
+
+def test_float32_rollout_under_x64():
+    """float32 inputs stay float32 with jax_enable_x64 on (no silent promotion that
+    would break the scan carry): the kernels build their constants in the inputs'
+    dtype."""
+    with jax.enable_x64(True):
+        sim = build(paper_scenario(), dtype=jnp.float32)
+        traj, m = rollout(sim.config, sim.params, sim.scenario, 50, record=True)
+    assert traj.p_usv.dtype == np.float32
+    assert traj.r_disc.dtype == np.float32
+    assert traj.v_cmd.dtype == np.float32
+    assert m.d_bd_min.dtype == np.float32

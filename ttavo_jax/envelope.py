@@ -74,7 +74,7 @@ def tether_spheroid(
     delta = p_h - p_u
     d = safe_norm(delta)
     d_ok = d > 0
-    axis = jnp.where(d_ok, delta / jnp.where(d_ok, d, 1.0), jnp.array([0.0, 0.0, -1.0]))
+    axis = jnp.where(d_ok, delta / jnp.where(d_ok, d, 1.0), jnp.array([0.0, 0.0, -1.0], delta.dtype))
     over = length <= d
     a = jnp.where(over, d / 2, length / 2)
     b2 = jnp.where(over, 0.0, (length * length - d * d) / 4)
@@ -125,7 +125,7 @@ def cross_section(
     h = safe_norm(e[:2])
     ez = e[2]
     h_ok = h > 1e-12
-    e1 = jnp.where(h_ok, e[:2] / jnp.where(h_ok, h, 1.0), jnp.array([1.0, 0.0]))
+    e1 = jnp.where(h_ok, e[:2] / jnp.where(h_ok, h, 1.0), jnp.array([1.0, 0.0], e.dtype))
     lam = jnp.maximum(a * a * ez * ez + b * b * h * h, 1e-300)
     zeta = depth - spheroid.center[2]
     rho = 1.0 - zeta * zeta / lam
@@ -148,7 +148,8 @@ def boundary_points(section: CrossSection, n_theta: int) -> jax.Array:
 
     For plots and tests; :func:`disc_radius` does not need them (module docstring).
     """
-    theta = 2 * jnp.pi * jnp.arange(n_theta) / n_theta
+    dtype = section.center.dtype
+    theta = 2 * jnp.pi * jnp.arange(n_theta, dtype=dtype) / n_theta
     e1 = section.major_dir
     e2 = jnp.stack([-e1[..., 1], e1[..., 0]], axis=-1)
     c = jnp.cos(theta)[:, None]
@@ -162,8 +163,9 @@ def boundary_points(section: CrossSection, n_theta: int) -> jax.Array:
 
 def layer_depths(draft: ArrayLike, n_layers: int) -> jax.Array:
     """(…, N_z) m, z_k = −(k−1)/(N_z−1)·D, k = 1..N_z (SPEC §2)."""
-    frac = jnp.arange(n_layers) / (n_layers - 1)
-    return -jnp.asarray(draft)[..., None] * frac
+    draft = jnp.asarray(draft)
+    frac = jnp.arange(n_layers, dtype=draft.dtype) / (n_layers - 1)
+    return -draft[..., None] * frac
 
 
 def layer_max_distance(section: CrossSection, n_theta: int, mode: str) -> jax.Array:

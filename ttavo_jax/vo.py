@@ -152,10 +152,11 @@ def candidate_headings(
 
 def candidate_speeds(config: Config, params: Params) -> jax.Array:
     """(n_u,) m/s, u_k = linspace(u_min, u_max, N_u) (SPEC §3.2)."""
+    dtype = jnp.result_type(params.speed_min)
     if config.speed_samples > 1:
-        frac = jnp.linspace(0.0, 1.0, config.speed_samples)
+        frac = jnp.linspace(0.0, 1.0, config.speed_samples, dtype=dtype)
     else:
-        frac = jnp.zeros(1)
+        frac = jnp.zeros(1, dtype)
     return params.speed_min + frac * (params.speed_max - params.speed_min)
 
 
