@@ -368,11 +368,21 @@ def test_one_compilation_per_static_combination(tmp_path):
     sw = load_sweep(path)
     assert len(sw.points) == 4 and len(sw.groups()) == 2
     before = dict(sweep.TRACE_COUNTS)
+    compiled_before = dict(sweep.COMPILE_COUNTS)
     result = sweep.run_sweep(sw, tmp_path / "out", progress=False)
     traces = {k: v - before.get(k, 0) for k, v in sweep.TRACE_COUNTS.items()}
     traces = {k: v for k, v in traces.items() if v}
-    # 3 points × 5 scenarios = 8 chunks for tta-vo, 3 for basic-vo: two traces.
+    compiled = {
+        k: v - compiled_before.get(k, 0) for k, v in sweep.COMPILE_COUNTS.items()
+    }
+    compiled = {k: v for k, v in compiled.items() if v}
+    # 3 points × 5 scenarios = 8 chunks for tta-vo, 3 for basic-vo: two traces, and
+    # (one device here) two compilations (tests/test_sharding.py: one per device).
     assert sorted(traces.values()) == [1, 1]
+    assert sorted(compiled.values()) == [1, 1]
+    assert {(c, m) for c, m, _ in compiled} == set(traces)
+    assert [(g["chunks"], g["traces"], g["compilations"]) for g in
+            result.timing["groups"]] == [(8, 1, 1), (3, 1, 1)]  # fmt: skip
     assert {(c.planner, m) for c, m in traces} == {
         ("tta-vo", "kinematic"),
         ("basic-vo", "kinematic"),

@@ -85,6 +85,7 @@ DEFAULT_SEED = 0
 MODES_CHUNK = 128  # scenarios per run when counting the rollout modes
 NUMPY_SCENARIOS = 16  # NumPy reference runs: timed, and the planner-step states
 PROFILE_BATCH = 1024
+PROFILE_ROUNDS = 3  # interleaved timing rounds of the profile
 
 # Closest-approach times (s) of the three paper vessels to the USV's straight path
 # (x = 1.2 t), drawn per scenario: vessel 1 (head-on) enters the 30 m risk set at
@@ -847,6 +848,8 @@ def machine_info() -> dict[str, Any]:
         if hasattr(os, "sched_getaffinity")
         else None,
         "processor": platform.processor() or platform.machine(),
+        # the package sets --xla_cpu_max_isa=AVX unless TTAVO_ALLOW_FMA=1 (__init__)
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "load_average": load,
     }
 
@@ -1020,11 +1023,12 @@ def format_report(record: dict[str, Any]) -> str:
         "ttavo bench — closed-loop scenario-steps/s (paper configuration: "
         f"{cfg['heading_samples']}×{cfg['speed_samples']} grid, {cfg['vessels']} "
         f"vessels, N_z={cfg['depth_layers']}, N_θ={cfg['boundary_samples']}, "
-        f"Δt={cfg['dt']} s, window {cfg['window_headings']} headings, "
+        f"Δt={cfg['dt']:.3g} s, window {cfg['window_headings']} headings, "
         f"K={cfg['steps']} steps)",
         f"device {record['device']}, {record['cpu_count']} CPUs "
         f"(affinity {record['cpu_affinity']}), JAX {record['jax_version']}, "
-        f"NumPy {record['numpy_version']}, dtype {record['dtype']}",
+        f"NumPy {record['numpy_version']}, dtype {record['dtype']}, "
+        f"XLA_FLAGS={record['xla_flags'] or '(none)'!r}",
         f"load average (1, 5, 15 min) at start {_fmt_load(record['load_average'])}, "
         f"at end {_fmt_load(record['load_average_end'])}",
         "",
@@ -1398,9 +1402,15 @@ def run_profile(
     sub = states.take(index)
     parts, single, info = _step_parts(states.config, sub, cap)
     overhead, _ = time_function(jax.jit(lambda x: x + 1), (jnp.zeros(4, dtype),))
+    # Interleaved rounds, so that every part sees the same background load.
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in parts}
+    for _ in range(PROFILE_ROUNDS):
+        for name, (fn, args) in parts.items():
+            times[name].append(time_function(fn, args))
     rows = []
-    for name, (fn, args) in parts.items():
-        median, best = time_function(fn, args)
+    for name, t in times.items():
+        median = statistics.median(m for m, _ in t)
+        best = min(b for _, b in t)
         rows.append(
             dict(
                 part=name,
@@ -1468,8 +1478,9 @@ def format_profile(record: dict[str, Any]) -> str:
         f"capacity {record['capacity']}, grid fraction {record['grid_fraction']:.2f}: "
         f"{record['rounds']} compaction rounds)",
         f"device {record['device']}, {record['cpu_count']} CPUs, JAX "
-        f"{record['jax_version']}, load average {_fmt_load(record['load_average'])}; "
-        f"a trivial jitted call costs {record['dispatch_overhead_us']:.0f} µs",
+        f"{record['jax_version']}, XLA_FLAGS={record['xla_flags'] or '(none)'!r}, load "
+        f"average {_fmt_load(record['load_average'])}; a trivial jitted call costs "
+        f"{record['dispatch_overhead_us']:.0f} µs",
         "",
         f"{'part':<34}{'µs/step':>10}{'best µs':>10}{'ns/scenario':>13}",
     ]
@@ -1479,7 +1490,8 @@ def format_profile(record: dict[str, Any]) -> str:
             f"{r['ns_per_scenario']:>13.0f}"
         )
     lines += [
-        "(each part jitted and vmapped on its own; median and best of ≥ 5 calls; "
+        "(each part jitted and vmapped on its own; median of the medians and best of "
+        f"{PROFILE_ROUNDS} interleaved rounds of ≥ 5 calls; "
         "'evade/one round' is one vmapped evade over `capacity` scenarios — the "
         "compacted evade runs `rounds` of them and gathers/scatters around them)",
         "",

@@ -14,6 +14,13 @@ atomically to ``DIR/chunks/``; ``--resume`` skips the chunks already there (a ru
 killed at any moment resumes to byte-identical results), and a stored hash of the
 resolved sweep refuses to resume a different one.
 
+Scale-out (:mod:`ttavo_jax.sharding`): the chunks run in waves, one per local device
+(``--devices``, default all), each device running the same compiled program, so the
+results are byte-identical on 1 or N devices; with ``jax.distributed``
+(``--coordinator`` … or the environment) each process computes its share of the chunks
+into the same, shared DIR and process 0 merges them after a barrier. Neither count
+enters the hash.
+
 Outputs in DIR: ``sweep.json`` (the resolved sweep and its hash), ``results.csv`` (one
 row per scenario × point), ``results.npz``, ``report.md`` with PNG figures
 (:mod:`ttavo_jax.report`) and ``timing.json``.
@@ -40,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax import encounters
+from ttavo_jax import encounters, sharding
 from ttavo_jax.encounters import ENCOUNTER_TYPES, EncounterSpec
 from ttavo_jax.metrics import run_metrics_dict
 from ttavo_jax.rollout import rollout_batch, windowed
@@ -61,7 +68,7 @@ if TYPE_CHECKING:
     from ttavo_jax.report import ReportInputs
 
 FORMAT_VERSION = 1
-EXIT_OK, EXIT_USAGE = 0, 2
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 DTYPES = ("float32", "float64")
 
 # Column order of the point settings (planner and model first, then SPEC §4).
@@ -75,8 +82,11 @@ _EXTENSION_NAMES = {
     ("recovery_guard", True): "recovery-guard",
 }
 
-# Traces of the chunk function per static combination (tests count compilations).
+# Traces of the chunk function per static combination, and its compilations per
+# (static combination, device): one trace per combination and one executable per
+# device that runs its chunks, whatever the chunk count (tests count both).
 TRACE_COUNTS: collections.Counter = collections.Counter()
+COMPILE_COUNTS: collections.Counter = collections.Counter()
 
 
 class SweepError(ScenarioError):
@@ -802,14 +812,102 @@ class SweepResult:
     timing: dict[str, Any]
 
 
+def _mesh(devices: int | None):
+    try:
+        return sharding.device_mesh(devices)
+    except ValueError as err:
+        local = jax.local_devices()
+        raise SweepError(
+            "command line",
+            "--devices",
+            f"{err} ({len(local)} local {local[0].platform} device(s))",
+        ) from None
+
+
+def _describe(err: BaseException) -> str:
+    text = str(err).splitlines()[0] if str(err) else ""
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _prepare_processes(sweep: Sweep, out: Path, resume: bool) -> None:
+    """:func:`prepare_output` on process 0; the others check they see its DIR.
+
+    All processes agree before going on: a problem on any of them stops all of them
+    (SweepError here, :class:`sharding.DistributedError` on the others).
+    """
+    pid, n_proc = jax.process_index(), jax.process_count()
+    token = ""
+    if pid == 0:
+        try:
+            prepare_output(sweep, out, resume)
+            token = f"{os.getpid()}-{time.time_ns()}"
+            text = json.dumps({"token": token, "num_processes": n_proc}) + "\n"
+            atomic_write(out / "processes.json", text.encode())
+        except BaseException as err:
+            sharding.fail("prepare", str(err))
+            raise
+    token = sharding.barrier("prepare", token or "ok")[0]
+    problem = None
+    if pid != 0:
+        try:
+            stored = json.loads((out / "processes.json").read_text())["token"]
+            manifest = json.loads((out / "sweep.json").read_text())["config_hash"]
+        except (OSError, ValueError, KeyError, TypeError):
+            stored = manifest = None
+        if stored != token:
+            problem = SweepError(
+                str(out),
+                "--out",
+                f"process {pid} does not see the directory process 0 prepared "
+                "(processes.json missing or from another run): every process needs "
+                "DIR on one shared filesystem",
+            )
+        elif manifest != sweep.config_hash:
+            problem = SweepError(
+                str(out / "sweep.json"),
+                "config_hash",
+                f"process 0 stored hash {manifest} but process {pid} resolves "
+                f"{sweep.source} to {sweep.config_hash}: every process must run the "
+                "same sweep file and --params",
+            )
+    if problem is not None:
+        sharding.fail("shared", str(problem))
+        raise problem
+    sharding.barrier("shared")
+
+
+def _plan(sweep: Sweep) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
+    """Every chunk: (group index, chunk index, point indices, scenario indices)."""
+    n_scen, batch = sweep.scenarios, sweep.chunk_size
+    plan = []
+    for g, (_, members) in enumerate(sweep.groups()):
+        point_idx = np.repeat(np.asarray(members, np.int32), n_scen)
+        scen_idx = np.tile(np.arange(n_scen, dtype=np.int32), len(members))
+        for c in range(math.ceil(len(point_idx) / batch)):
+            sl = slice(c * batch, (c + 1) * batch)
+            plan.append((g, c, point_idx[sl], scen_idx[sl]))
+    return plan
+
+
 def run_sweep(
     sweep: Sweep,
     out: str | os.PathLike,
     resume: bool = False,
     progress: bool = True,
     write_outputs: bool = True,
-) -> SweepResult:
+    devices: int | None = None,
+) -> SweepResult | None:
     """Run (or resume) a sweep into directory ``out``.
+
+    The chunks run in waves, one chunk per local device at a time
+    (:func:`sharding.run_waves`, :func:`_run_chunks`); every device runs the same
+    compiled program on chunks of the same size, so the results do not depend on the
+    device count. In a
+    multi-process run (``jax.distributed`` initialized, :mod:`ttavo_jax.sharding`)
+    each process computes its share of the chunks (:func:`sharding.my_chunks`) into
+    ``out/chunks/`` (``out`` must be on a filesystem shared by all processes); after
+    a barrier process 0 merges every chunk and writes the outputs, the others return
+    None.
 
     Args:
         sweep: the validated sweep.
@@ -817,114 +915,79 @@ def run_sweep(
         resume: continue a sweep already in ``out`` (its hash must match).
         progress: show a tqdm progress bar on stderr.
         write_outputs: write results.csv/npz, the report and timing.json at the end.
+        devices: local devices to use (default: all).
     """
     out = Path(out)
-    prepare_output(sweep, out, resume)
-    dtype = _dtype(sweep)
-    t_start = time.perf_counter()
-    scen, info = generate_scenarios(sweep)
-    n_scen = sweep.scenarios
-    groups = sweep.groups()
-    batch = sweep.chunk_size
-
-    plan = []  # (group index, chunk index, point indices, scenario indices, n_real)
-    for g, (_, members) in enumerate(groups):
-        point_idx = np.repeat(np.asarray(members, np.int32), n_scen)
-        scen_idx = np.tile(np.arange(n_scen, dtype=np.int32), len(members))
-        for c in range(math.ceil(len(point_idx) / batch)):
-            sl = slice(c * batch, (c + 1) * batch)
-            plan.append((g, c, point_idx[sl], scen_idx[sl]))
-    total = len(sweep.points) * n_scen
-    stored = {}
-    for g, c, p, s in plan:
-        data = _read_chunk(_chunk_path(out, g, c), p, s) if resume else None
-        if data is not None:
-            stored[(g, c)] = data
-    done = sum(len(stored[(g, c)]["point"]) for g, c, _, _ in plan if (g, c) in stored)
-
+    mesh_devices = list(_mesh(devices).devices.flat)
+    pid, n_proc = jax.process_index(), jax.process_count()
+    if n_proc == 1:
+        prepare_output(sweep, out, resume)
+    else:
+        _prepare_processes(sweep, out, resume)
     bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=total,
-            initial=done,
-            unit="scen",
-            desc=sweep.name,
-            file=sys.stderr,
-            dynamic_ncols=True,
-            smoothing=0.1,
-        )
-    timing: dict[str, Any] = {
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "device": str(jax.devices()[0]),
-        "cpu_count": os.cpu_count(),
-        "load_average": _load_average(),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "dtype": sweep.dtype,
-        "chunk_size": batch,
-        "capacity": sweep.capacity,
-        "n_steps": sweep.n_steps,
-        "runs_stored": done,
-        "groups": [],
-    }
-    results: dict[tuple[int, int], dict] = dict(stored)
-    params_all = _stack([p.params(dtype) for p in sweep.points])
     try:
-        for g, ((config, model), members) in enumerate(groups):
-            todo = [it for it in plan if it[0] == g and (g, it[1]) not in stored]
-            if not todo:
-                continue
-            # One heading window for the whole group (the widest any point needs),
-            # so the group compiles once whatever its traced values.
-            group_params = _take(params_all, np.asarray(members))
-            fn = chunk_function(
-                windowed(config, group_params), model, sweep.n_steps, sweep.capacity
+        dtype = _dtype(sweep)
+        t_start = time.perf_counter()
+        scen, info = generate_scenarios(sweep)
+        plan = _plan(sweep)
+        # This process's share of the fixed plan: the same whatever is stored already,
+        # so processes that look at DIR at different moments agree on it.
+        mine = [plan[i] for i in sharding.my_chunks(len(plan))]
+        stored = {}
+        for g, c, p, s in mine if resume else ():
+            data = _read_chunk(_chunk_path(out, g, c), p, s)
+            if data is not None:
+                stored[(g, c)] = data
+        done = sum(len(data["point"]) for data in stored.values())
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=sum(len(p) for _, _, p, _ in mine),
+                initial=done,
+                unit="scen",
+                desc=sweep.name + (f" [process {pid}/{n_proc}]" if n_proc > 1 else ""),
+                file=sys.stderr,
+                dynamic_ncols=True,
+                smoothing=0.1,
             )
-            compiled = None
-            compile_s = 0.0
-            run_s, runs = 0.0, 0
-            for _, c, p, s in todo:
-                n_real = len(p)
-                pad = batch - n_real
-                p_pad = np.concatenate([p, np.repeat(p[-1:], pad)])
-                s_pad = np.concatenate([s, np.repeat(s[-1:], pad)])
-                pb = _take(params_all, p_pad)
-                sb = _take(scen, s_pad)
-                if compiled is None:
-                    t0 = time.perf_counter()
-                    compiled = fn.lower(pb, sb).compile()
-                    compile_s = time.perf_counter() - t0
-                if bar is not None:
-                    bar.set_postfix_str(sweep.points[int(p[0])].label, refresh=False)
-                t0 = time.perf_counter()
-                metrics = jax.device_get(compiled(pb, sb))
-                run_s += time.perf_counter() - t0
-                runs += n_real
-                data = {k: np.asarray(v)[:n_real] for k, v in metrics.items()}
-                data["point"] = p
-                data["scenario"] = s
-                atomic_write(_chunk_path(out, g, c), _npz_bytes(data))
-                results[(g, c)] = data
-                if bar is not None:
-                    bar.update(n_real)
-            timing["groups"].append(
-                {
-                    "config": dataclasses.asdict(config),
-                    "model": model,
-                    "points": [sweep.points[j].label for j in members],
-                    "compile_s": round(compile_s, 3),
-                    "run_s": round(run_s, 3),
-                    "runs": runs,
-                    "runs_per_s": round(runs / run_s, 3) if run_s else None,
-                    "scenario_steps_per_s": round(runs * sweep.n_steps / run_s, 1)
-                    if run_s
-                    else None,
-                }
-            )
+        timing: dict[str, Any] = {
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "device": str(mesh_devices[0]),
+            "devices": [str(d) for d in mesh_devices],
+            "process_id": pid,
+            "num_processes": n_proc,
+            "cpu_count": os.cpu_count(),
+            "load_average": _load_average(),
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "dtype": sweep.dtype,
+            "chunk_size": sweep.chunk_size,
+            "capacity": sweep.capacity,
+            "n_steps": sweep.n_steps,
+            "runs_stored": done,
+            "groups": [],
+        }
+        results: dict[tuple[int, int], dict] = dict(stored)
+        params_all = _stack([p.params(dtype) for p in sweep.points])
+        todo = [(g, c, p, s) for g, c, p, s in mine if (g, c) not in stored]
+        timing["groups"] = _run_chunks(
+            sweep, out, todo, mesh_devices, (params_all, scen), results, bar
+        )
+        timing["compute_s"] = round(time.perf_counter() - t_start, 3)
+        if n_proc > 1 and pid != 0:
+            text = json.dumps(timing, indent=1) + "\n"
+            atomic_write(out / "chunks" / f"timing-process-{pid}.json", text.encode())
+    except BaseException as err:
+        sharding.fail("done", _describe(err))  # the other processes stop waiting
+        raise
     finally:
         if bar is not None:
             bar.close()
+    sharding.barrier("done")  # every process has written its share
+    if pid != 0:
+        return None
+    if n_proc > 1:
+        timing["processes"] = _merge_processes(out, plan, results, n_proc)
 
     metrics = _assemble(sweep, plan, results)
     overflow = int(np.sum(metrics.get("window_overflow_steps", 0)))
@@ -939,6 +1002,139 @@ def run_sweep(
     if write_outputs:
         write_results(result, out)
     return result
+
+
+def _run_chunks(
+    sweep: Sweep,
+    out: Path,
+    todo: Sequence[tuple[int, int, np.ndarray, np.ndarray]],
+    devices: Sequence[Any],
+    host: tuple[Params, Any],
+    results: dict[tuple[int, int], dict],
+    bar: Any,
+) -> list[dict[str, Any]]:
+    """Run chunks ``todo`` (plan order) in waves over ``devices``; timing per group.
+
+    A wave takes the next chunk for each device, whatever their groups (a sweep of
+    many one-chunk groups still fills every device). Each chunk file is written
+    atomically as soon as its wave is done and its metrics stored in ``results``.
+    A group's function is traced once and compiled once per device that gets one of
+    its chunks, before the wave that first needs it is dispatched. A group's
+    ``run_s`` is the wall time of the waves that ran its chunks, shared equally by a
+    wave's chunks (compilations excluded).
+    """
+    params_all, scen = host
+    batch = sweep.chunk_size
+    groups = sweep.groups()
+    fns: dict[int, Any] = {}  # group → (windowed config, jitted chunk function)
+    compiled: dict[tuple[int, Any], Any] = {}
+    stats: dict[int, dict[str, Any]] = {}
+
+    def inputs(i: int) -> tuple:
+        _, _, p, s = todo[i]
+        pad = batch - len(p)
+        p_pad = np.concatenate([p, np.repeat(p[-1:], pad)])
+        s_pad = np.concatenate([s, np.repeat(s[-1:], pad)])
+        return _take(params_all, p_pad), _take(scen, s_pad)
+
+    def executable(i: int, device: Any):
+        g = todo[i][0]
+        if (g, device) not in compiled:
+            t0 = time.perf_counter()
+            if g not in fns:
+                (config, model), members = groups[g]
+                # One heading window for the whole group (the widest any point
+                # needs), so the group compiles once whatever its traced values.
+                config = windowed(config, _take(params_all, np.asarray(members)))
+                fn = chunk_function(config, model, sweep.n_steps, sweep.capacity)
+                fns[g] = (config, fn, TRACE_COUNTS[(config, model)])
+                stats[g] = {"compile_s": 0.0, "run_s": 0.0, "runs": 0, "chunks": 0}
+            config, fn, _ = fns[g]
+            placement = jax.sharding.SingleDeviceSharding(device)
+            shapes = jax.tree.map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placement),
+                inputs(i),
+            )
+            compiled[(g, device)] = fn.lower(*shapes).compile()
+            COMPILE_COUNTS[(config, groups[g][0][1], str(device))] += 1
+            dt = time.perf_counter() - t0
+            stats[g]["compile_s"] += dt
+        return compiled[(g, device)]
+
+    def write(i: int, metrics: Any) -> None:
+        g, c, p, s = todo[i]
+        data = {k: np.asarray(v)[: len(p)] for k, v in metrics.items()}
+        data["point"] = p
+        data["scenario"] = s
+        atomic_write(_chunk_path(out, g, c), _npz_bytes(data))
+        results[(g, c)] = data
+        stats[g]["runs"] += len(p)
+        stats[g]["chunks"] += 1
+        if bar is not None:
+            bar.set_postfix_str(sweep.points[int(p[0])].label, refresh=False)
+            bar.update(len(p))
+
+    def wave_done(wave: list[int], seconds: float) -> None:
+        # The wave's wall time (its compilations came before), shared by its chunks.
+        for i in wave:
+            stats[todo[i][0]]["run_s"] += seconds / len(wave)
+
+    mesh = sharding.device_mesh(max(1, min(len(devices), len(todo))))
+    sharding.run_waves(
+        executable, inputs, range(len(todo)), mesh, write, per_chunk=True,
+        on_wave=wave_done,
+    )  # fmt: skip
+    entries = []
+    for g in sorted(stats):
+        (config, model), members = groups[g]
+        windowed_config, _, traces_before = fns[g]
+        st = stats[g]
+        run_s = st["run_s"]
+        entries.append(
+            {
+                "config": dataclasses.asdict(config),
+                "model": model,
+                "points": [sweep.points[j].label for j in members],
+                "chunks": st["chunks"],
+                "traces": TRACE_COUNTS[(windowed_config, model)] - traces_before,
+                "compilations": sum(1 for gg, _ in compiled if gg == g),
+                "compile_s": round(st["compile_s"], 3),
+                "run_s": round(run_s, 3),
+                "runs": st["runs"],
+                "runs_per_s": round(st["runs"] / run_s, 3) if run_s else None,
+                "scenario_steps_per_s": round(st["runs"] * sweep.n_steps / run_s, 1)
+                if run_s
+                else None,
+            }
+        )
+    return entries
+
+
+def _merge_processes(out: Path, plan, results: dict, n_proc: int) -> list[Any]:
+    """Read the other processes' chunks into ``results``; return their timings."""
+    missing = []
+    for g, c, p, s in plan:
+        if (g, c) not in results:
+            data = _read_chunk(_chunk_path(out, g, c), p, s)
+            if data is None:
+                missing.append(_chunk_path(out, g, c).name)
+            else:
+                results[(g, c)] = data
+    if missing:
+        raise SweepError(
+            str(out / "chunks"),
+            "--out",
+            f"{len(missing)} chunk file(s) missing or unreadable after every process "
+            f"finished (first: {missing[0]}): is DIR on a shared filesystem?",
+        )
+    timings = []
+    for p in range(1, n_proc):
+        try:
+            path = out / "chunks" / f"timing-process-{p}.json"
+            timings.append(json.loads(path.read_text()))
+        except (OSError, ValueError):
+            timings.append(None)
+    return timings
 
 
 def _assemble(sweep: Sweep, plan, results) -> dict[str, np.ndarray]:
@@ -1261,7 +1457,51 @@ def _parser() -> argparse.ArgumentParser:
         help="with --export: parameter point (index or label, default 0)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    scale = p.add_argument_group(
+        "devices and processes",
+        "Results are byte-identical whatever the device and process counts (which do "
+        "not enter the config hash: a sweep may be resumed with other counts). A "
+        "multi-process run needs DIR on a filesystem shared by every process; "
+        "process 0 writes the merged results.",
+    )
+    scale.add_argument(
+        "--devices",
+        type=int,
+        metavar="N",
+        help="local devices that run chunks concurrently (default: all)",
+    )
+    scale.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="multi-process run: address of process 0's jax.distributed coordinator "
+        "(or TTAVO_COORDINATOR; JAX_COORDINATOR_ADDRESS, Slurm steps and Open MPI "
+        "jobs are detected without it)",
+    )
+    scale.add_argument(
+        "--num-processes",
+        type=int,
+        metavar="P",
+        help="with --coordinator: number of processes (or TTAVO_NUM_PROCESSES)",
+    )
+    scale.add_argument(
+        "--process-id",
+        type=int,
+        metavar="I",
+        help="with --coordinator: this process's index 0..P-1 (or TTAVO_PROCESS_ID)",
+    )
     return p
+
+
+def _start_processes(args: argparse.Namespace) -> None:
+    """``jax.distributed`` from the flags / environment (before any computation)."""
+    try:
+        sharding.initialize_distributed(
+            args.coordinator, args.num_processes, args.process_id
+        )
+    except ValueError as err:
+        key, _, message = str(err).partition(": ")
+        where = "command line" if key.startswith("--") else "environment"
+        raise SweepError(where, key, message) from None
 
 
 def _point_index(sweep: Sweep, text: str) -> int:
@@ -1278,7 +1518,9 @@ def _point_index(sweep: Sweep, text: str) -> int:
 
 def cli_main(argv: Sequence[str] | None = None) -> int:
     """``ttavo sweep [SWEEP.toml] [--out DIR] [--params P.toml] [--resume]
-    [--export INDEX [--point P]]``; returns the exit code (2 on bad input)."""
+    [--export INDEX [--point P]] [--devices N] [--coordinator HOST:PORT
+    --num-processes P --process-id I]``; returns the exit code (2 on bad input, 1
+    when another process or ``jax.distributed`` failed)."""
     parser = _parser()
     try:
         args = parser.parse_args(list(argv) if argv is not None else None)
@@ -1304,19 +1546,45 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
             else:
                 sys.stdout.write(text)
             return EXIT_OK
+        if args.devices is not None and args.devices < 1:
+            raise SweepError(
+                "command line", "--devices", f"must be ≥ 1, got {args.devices}"
+            )
+        # The sweep is validated (pure Python, no JAX computation so far): start the
+        # multi-process runtime before anything touches a device.
+        _start_processes(args)
         out = Path(args.out) if args.out else Path("sweep_out") / sweep.name
         result = run_sweep(
-            sweep, out, resume=args.resume, progress=not args.no_progress
+            sweep,
+            out,
+            resume=args.resume,
+            progress=not args.no_progress,
+            devices=args.devices,
         )
     except ScenarioError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except sharding.DistributedError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_FAILURE
+    if result is None:
+        print(
+            f"sweep {sweep.name!r}: process {jax.process_index()} of "
+            f"{jax.process_count()} done; process 0 writes the results in {out}/",
+            file=sys.stderr,
+        )
+        return EXIT_OK
     t = result.timing
     rate = [g["runs_per_s"] for g in t["groups"] if g["runs_per_s"]]
     print(
         f"sweep {sweep.name!r}: {len(sweep.points)} point(s) × {sweep.scenarios} "
         f"scenario(s), {sweep.n_steps} steps each, {t['total_s']:.1f} s"
         + (f" ({min(rate):.1f}–{max(rate):.1f} runs/s)" if rate else "")
+        + (
+            f" on {t['num_processes']} process(es) × {len(t['devices'])} device(s)"
+            if t["num_processes"] > 1 or len(t["devices"]) > 1
+            else ""
+        )
         + f"; results in {out}/",
         file=sys.stderr,
     )
