@@ -2,7 +2,9 @@
 
 Every run is a subprocess: ``XLA_FLAGS`` (the CPU device count) must be set before JAX
 starts, and ``jax.distributed`` is once per process. The sweep is tiny (one static
-combination, 4 chunks of 3 runs, 80 steps, float32) so that compilation dominates.
+combination, 4 chunks of 3 runs, 80 steps, float32): compilation dominates, so the runs
+share a persistent compilation cache (a temporary directory) and only the first run of
+each device configuration compiles; the others load the same executables.
 """
 
 from __future__ import annotations
@@ -61,13 +63,15 @@ SWEEP = textwrap.dedent(
 N_CHUNKS = 4
 
 
-def environment(devices: int | None) -> dict[str, str]:
+def environment(devices: int | None, cache: Path) -> dict[str, str]:
     env = {
         k: v
         for k, v in os.environ.items()
         if not k.startswith(("TTAVO_", "JAX_", "XLA_"))
     }
-    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    env.update(
+        PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache)
+    )
     if devices is not None:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     return env
@@ -92,9 +96,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_processes(cmds: list[list[str]]) -> list[tuple[int, str]]:
+def run_processes(cmds: list[list[str]], cache: Path) -> list[tuple[int, str]]:
     """Start the processes of one multi-process run; (exit code, stderr) each."""
-    env = environment(None)  # one CPU device per process
+    env = environment(None, cache)  # one CPU device per process
     procs = [
         subprocess.Popen(
             cmd,
@@ -120,14 +124,17 @@ def run_processes(cmds: list[list[str]]) -> list[tuple[int, str]]:
     return results
 
 
-def two_processes(path: Path, outs: list[Path], *args: str) -> list[tuple[int, str]]:
+def two_processes(
+    path: Path, outs: list[Path], cache: Path, *args: str
+) -> list[tuple[int, str]]:
     port = free_port()
     return run_processes(
         [
             sweep_cmd(path, out, "--coordinator", f"127.0.0.1:{port}",
                       "--num-processes", "2", "--process-id", str(i), *args)
             for i, out in enumerate(outs)
-        ]
+        ],
+        cache,
     )  # fmt: skip
 
 
@@ -152,6 +159,12 @@ def drop(out: Path, chunks: list[int]) -> None:
 
 
 @pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """The subprocesses' persistent compilation cache."""
+    return tmp_path_factory.mktemp("jax-cache")
+
+
+@pytest.fixture(scope="module")
 def sweep_file(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("sharding") / "shard.toml"
     path.write_text(SWEEP)
@@ -159,18 +172,20 @@ def sweep_file(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def one_device(sweep_file) -> Path:
+def one_device(sweep_file, cache) -> Path:
     """The reference: one process, one device (of two)."""
     out = sweep_file.parent / "one-device"
-    run(sweep_cmd(sweep_file, out, "--devices", "1"), environment(2))
+    run(sweep_cmd(sweep_file, out, "--devices", "1"), environment(2, cache))
     session = last_session(out)
     assert session["devices"] == ["cpu:0"] and session["num_processes"] == 1
     return out
 
 
-def test_two_devices_give_byte_identical_results(sweep_file, one_device, tmp_path):
+def test_two_devices_give_byte_identical_results(
+    sweep_file, one_device, cache, tmp_path
+):
     out = tmp_path / "two-devices"
-    proc = run(sweep_cmd(sweep_file, out), environment(2))  # default: all devices
+    proc = run(sweep_cmd(sweep_file, out), environment(2, cache))  # all devices
     assert "on 1 process(es) × 2 device(s)" in proc.stderr
     assert_same_results(one_device, out)
     (group,) = last_session(out)["groups"]
@@ -182,21 +197,23 @@ def test_two_devices_give_byte_identical_results(sweep_file, one_device, tmp_pat
     assert (out / "sweep.json").read_text() == (one_device / "sweep.json").read_text()
 
 
-def test_resume_on_two_devices_a_sweep_started_on_one(sweep_file, one_device, tmp_path):
+def test_resume_on_two_devices_a_sweep_started_on_one(
+    sweep_file, one_device, cache, tmp_path
+):
     out = tmp_path / "resumed"
     shutil.copytree(one_device, out)
     drop(out, [1, 2])
-    run(sweep_cmd(sweep_file, out, "--resume", "--devices", "2"), environment(2))
+    run(sweep_cmd(sweep_file, out, "--resume", "--devices", "2"), environment(2, cache))
     assert_same_results(one_device, out)
     session = last_session(out)
     assert session["runs_stored"] == 6 and session["groups"][0]["chunks"] == 2
 
 
 def test_two_processes_give_byte_identical_results_and_resume(
-    sweep_file, one_device, tmp_path
+    sweep_file, one_device, cache, tmp_path
 ):
     out = tmp_path / "two-processes"
-    (code0, err0), (code1, err1) = two_processes(sweep_file, [out, out])
+    (code0, err0), (code1, err1) = two_processes(sweep_file, [out, out], cache)
     assert code0 == 0 and code1 == 0, err0 + err1
     assert "on 2 process(es) × 1 device(s)" in err0
     assert "process 1 of 2 done; process 0 writes the results" in err1
@@ -207,7 +224,9 @@ def test_two_processes_give_byte_identical_results_and_resume(
     assert session["processes"][0]["groups"][0]["chunks"] == 2
     # Each process resumes its own share: chunk 0 is process 0's, chunk 3 process 1's.
     drop(out, [0, 3])
-    (code0, err0), (code1, err1) = two_processes(sweep_file, [out, out], "--resume")
+    (code0, err0), (code1, err1) = two_processes(
+        sweep_file, [out, out], cache, "--resume"
+    )
     assert code0 == 0 and code1 == 0, err0 + err1
     assert_same_results(one_device, out)
     session = last_session(out)
@@ -215,7 +234,7 @@ def test_two_processes_give_byte_identical_results_and_resume(
     assert session["processes"][0]["groups"][0]["chunks"] == 1
 
 
-def test_a_failing_process_stops_the_others(sweep_file, tmp_path):
+def test_a_failing_process_stops_the_others(sweep_file, cache, tmp_path):
     # Process 1 resolves another sweep (seed): it refuses, process 0 stops too.
     other = tmp_path / "other.toml"
     other.write_text(SWEEP.replace("seed = 3", "seed = 4"))
@@ -227,13 +246,14 @@ def test_a_failing_process_stops_the_others(sweep_file, tmp_path):
         [
             sweep_cmd(sweep_file, out, *flags, "--process-id", "0"),
             sweep_cmd(other, out, *flags, "--process-id", "1"),
-        ]
+        ],
+        cache,
     )
     assert code1 == 2 and "process 0 stored hash" in err1
     assert code0 == 1 and "error: process 1 failed:" in err0 and "config_hash" in err0
     # A process that does not see process 0's DIR (no shared filesystem) refuses.
     (code0, err0), (code1, err1) = two_processes(
-        sweep_file, [tmp_path / "here", tmp_path / "elsewhere"]
+        sweep_file, [tmp_path / "here", tmp_path / "elsewhere"], cache
     )
     assert code1 == 2 and "every process needs DIR on one shared filesystem" in err1
     assert code0 == 1 and "process 1 failed" in err0
