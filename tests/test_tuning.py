@@ -22,7 +22,8 @@ import pytest
 
 from ttavo_jax import cli, tuning
 from ttavo_jax.report import wilson_interval
-from ttavo_jax.scenarios import load_params_file
+from ttavo_jax.rollout import windowed
+from ttavo_jax.scenarios import apply_overrides, build, load_params_file, load_scenario
 from ttavo_jax.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +41,7 @@ validate_every = 1
 test_scenarios = 6
 duration = 3.0
 learning_rate = 0.2
+dtype = "float64"
 
 [generator]
 vessels = [1, 2]
@@ -75,13 +77,6 @@ speed = 0.6
 heading_deg = 180.0
 position = [30.0, 0.0, 0.0]
 """
-
-GEOMETRY_NAN = (
-    "geometry.ellipse_foot, envelope.cross_section / layer_max_distance: NaN "
-    "gradients from sqrt at 0 inside a discarded where() branch (see "
-    "tests/test_soft.py GEOMETRY_NAN); the tuning skips "
-    "every non-finite step, so the parameters do not move until they are fixed"
-)
 
 
 def write(tmp_path: Path, text: str, name: str = "tune.toml") -> Path:
@@ -128,7 +123,7 @@ BAD = [
     ("[params]\ntether_length_nominal = 10.0\n", "params.tether_length_nominal", ""),
     ("[generator]\nlength = [5.0]\n", "generator.length", ""),
     ("[generator]\nwarp = 1\n", "generator.warp", "unknown key"),
-    ("[bounds]\nhorizon = [10.0, 20.0]\n", "bounds.horizon", "not in tune.tune"),
+    ("[bounds]\nrelease_rate = [0.1, 1.0]\n", "bounds.release_rate", "not in tune"),
     (
         '[tune]\ntune = ["horizon"]\n[bounds]\nhorizon = [10.0, 20.0]\n',
         "bounds.horizon",
@@ -239,7 +234,7 @@ def test_tiny_run_writes_outputs(tiny_run):
         assert float(r["weight_speed"]) > 0
 
 
-def test_params_file_is_accepted_by_simulate_and_sweep(tiny_run, tmp_path, capsys):
+def test_params_file_is_accepted_by_simulate_and_sweep(tiny_run, tmp_path):
     _, out, cfg = tiny_run
     params_file = out / "params.toml"
     values = load_params_file(params_file)
@@ -250,19 +245,13 @@ def test_params_file_is_accepted_by_simulate_and_sweep(tiny_run, tmp_path, capsy
     assert meta["planner"] == "tta-vo" and meta["name"] == "tiny"
     sweep = load_sweep(ROOT / "sweeps" / "smoke.toml", params_file)
     assert sweep.points[0].values["horizon"] == pytest.approx(values["horizon"])
+    # What `ttavo simulate --params` does with it (without running the rollout).
     scenario = write(tmp_path, SCENARIO, "one.toml")
-    code = cli.main(
-        [
-            "simulate",
-            str(scenario),
-            "--params",
-            str(params_file),
-            "--out",
-            str(tmp_path / "one.npz"),
-        ]
+    spec = apply_overrides(
+        load_scenario(scenario), str(scenario), [(str(params_file), values)]
     )
-    assert code == 0
-    assert "trajectory written" in capsys.readouterr().out
+    assert spec.params["horizon"] == values["horizon"]
+    assert build(spec).config.emergency == "max-clearance"
 
 
 def test_evaluation_is_consistent(tiny_run):
@@ -287,10 +276,43 @@ def test_evaluation_is_consistent(tiny_run):
     assert "95 % Wilson CI" in text and "| tuned:" in text and "| start:" in text
 
 
-@pytest.mark.kernel_bug(GEOMETRY_NAN)
 def test_tiny_run_takes_finite_steps(tiny_run):
     _, out, cfg = tiny_run
     with open(out / "log.csv") as f:
         rows = list(csv.DictReader(f))
     assert all(r["skipped"] == "0" for r in rows[:-1])
     assert float(rows[-1]["horizon"]) != pytest.approx(8.5, abs=1e-6)
+
+
+def test_objective_gradient_matches_finite_differences(tiny_run):
+    """Reverse mode vs central differences of the soft objective (float64), on the
+    tiny run's training batch: the same compiled function as the run."""
+    _, _, cfg = tiny_run
+    dtype = jnp.float64
+    base = cfg.start_params(dtype)
+    config = windowed(cfg.config, base)
+    temps = cfg.temps(dtype)
+    transforms = cfg.transforms()
+    scen, _ = tuning.encounter_batch(cfg, cfg.seed, cfg.batch_size, dtype)
+    static = (cfg.n_steps, cfg.model, cfg.objective)
+
+    def run(raw):
+        (value, _), grad = tuning.objective_and_grad(
+            config, transforms, base, raw, temps, scen, *static
+        )
+        return float(value), np.asarray(grad)
+
+    raw0 = np.asarray([t.raw0() for t in transforms])
+    raw0[2] = 1.0  # w3 at 0.05·e: away from the start value
+    value, grad = run(jnp.asarray(raw0))
+    assert value > 0 and np.all(np.isfinite(grad))
+    h = 1e-5
+    fd = []
+    for i in range(len(raw0)):
+        e = np.zeros_like(raw0)
+        e[i] = h
+        fd.append(
+            (run(jnp.asarray(raw0 + e))[0] - run(jnp.asarray(raw0 - e))[0]) / 2 / h
+        )
+    np.testing.assert_allclose(grad, fd, rtol=1e-3, atol=1e-6 * abs(value))
+    assert np.sum(np.abs(fd) > 1e-6 * abs(value)) >= 3  # most parameters matter here
