@@ -280,16 +280,19 @@ def recorded_states(
     config = config.replace(window_headings=window_size(params))
     params_np = jax.tree.map(np.asarray, params)
     scenario_np = jax.tree.map(np.asarray, scenario)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     runs = [
         numpy_rollout(config, params_np, scenario_np, n_steps, i)
         for i in range(n_scenarios)
     ]
     elapsed = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
     traj = SimpleNamespace(**{k: np.stack([r[k] for r in runs]) for k in runs[0]})
     modes = traj.mode
     reference = {
         "steps_per_s": n_scenarios * n_steps / elapsed,
+        "cpu_per_wall": cpu / elapsed,
+        "steps_per_cpu_s": n_scenarios * n_steps / cpu,
         "scenarios": n_scenarios,
         "steps": n_steps,
         "dtype": "float64",
@@ -372,6 +375,7 @@ class Timing:
     median_s: float  # steady state, one call
     best_s: float
     repeats: int
+    cpu_per_wall: float  # process CPU time / wall time over the timed calls
 
 
 def time_compiled(
@@ -396,28 +400,35 @@ def time_compiled(
     compile_s = time.perf_counter() - t0
     out = jax.block_until_ready(compiled(*args))
     times: list[float] = []
+    cpu0 = time.process_time()  # all threads of this process
     while len(times) < repeats or (
         sum(times) < min_time_s and len(times) < max_repeats
     ):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - t0)
-    timing = Timing(compile_s, statistics.median(times), min(times), len(times))
+    cpu_per_wall = (time.process_time() - cpu0) / sum(times)
+    timing = Timing(
+        compile_s, statistics.median(times), min(times), len(times), cpu_per_wall
+    )
     return timing, out
 
 
 def time_function(
     fn: Callable, args: tuple, repeats: int = 5, min_time_s: float = 0.3
-) -> tuple[float, float]:
+) -> tuple[float, float, float]:
     """(median, best) wall time (s) of ``fn(*args)`` (jitted; compiled by a first
-    call), over ≥ ``repeats`` calls and ≥ ``min_time_s`` in total."""
+    call), over ≥ ``repeats`` calls and ≥ ``min_time_s`` in total, and the process
+    CPU time per wall time during them."""
     jax.block_until_ready(fn(*args))
     times: list[float] = []
+    cpu0 = time.process_time()
     while len(times) < repeats or (sum(times) < min_time_s and len(times) < 200):
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times)
+    cpu_per_wall = (time.process_time() - cpu0) / sum(times)
+    return statistics.median(times), min(times), cpu_per_wall
 
 
 # --------------------------------------------------------------------------------------
@@ -909,6 +920,8 @@ def run_benchmark(
                 compile_s=timing.compile_s,
                 steps_per_s=batch / timing.median_s,
                 best_steps_per_s=batch / timing.best_s,
+                cpu_per_wall=timing.cpu_per_wall,
+                steps_per_cpu_s=batch / (timing.median_s * timing.cpu_per_wall),
                 repeats=timing.repeats,
                 grid_fraction=float(np.mean(mode != MODE_NOMINAL)),
             )
@@ -938,6 +951,10 @@ def run_benchmark(
                 compile_s=timing.compile_s,
                 steps_per_s=batch * n_steps / timing.median_s,
                 best_steps_per_s=batch * n_steps / timing.best_s,
+                cpu_per_wall=timing.cpu_per_wall,
+                steps_per_cpu_s=batch
+                * n_steps
+                / (timing.median_s * timing.cpu_per_wall),
                 repeats=timing.repeats,
                 grid_fraction=float(np.mean(all_modes[:batch] != MODE_NOMINAL)),
                 window_overflow_steps=int(np.sum(metrics.window_overflow_steps)),
@@ -947,6 +964,7 @@ def run_benchmark(
 
     for r in results:
         r["speedup_vs_numpy"] = r["steps_per_s"] / reference["steps_per_s"]
+        r["cpu_speedup_vs_numpy"] = r["steps_per_cpu_s"] / reference["steps_per_cpu_s"]
     config = states.config
     return {
         "benchmark": "ttavo bench",
@@ -1011,8 +1029,9 @@ def _format_record(r: dict[str, Any]) -> str:
     tail = f"  {speedup:7.1f}×" if speedup is not None else ""
     return (
         f"{r['what']:<13}{r['batch']:>6}  {r['dtype']:<8}{r['capacity']:>5}"
-        f"{r['compile_s']:>10.2f}{r['steps_per_s']:>14,.0f}{r['best_steps_per_s']:>14,.0f}"
-        f"{r['grid_fraction']:>8.2f}{tail}"
+        f"{r['compile_s']:>10.2f}{r['steps_per_s']:>12,.0f}{r['best_steps_per_s']:>12,.0f}"
+        f"{r['cpu_per_wall']:>6.2f}{r['steps_per_cpu_s']:>12,.0f}"
+        f"{r['grid_fraction']:>6.2f}{tail}"
     )
 
 
@@ -1033,7 +1052,8 @@ def format_report(record: dict[str, Any]) -> str:
         f"at end {_fmt_load(record['load_average_end'])}",
         "",
         f"{'what':<13}{'batch':>6}  {'dtype':<8}{'cap':>5}{'compile s':>10}"
-        f"{'steps/s':>14}{'best steps/s':>14}{'grid':>8}  vs NumPy",
+        f"{'steps/s':>12}{'best':>12}{'CPU':>6}{'steps/CPU-s':>12}{'grid':>6}"
+        "  vs NumPy",
     ]
     lines += [_format_record(r) for r in record["results"]]
     ref = record["numpy_reference"]
@@ -1041,9 +1061,14 @@ def format_report(record: dict[str, Any]) -> str:
         "",
         f"NumPy reference (one scenario at a time, {ref['dtype']}, "
         f"{ref['scenarios']} scenarios × {ref['steps']} steps, grid fraction "
-        f"{ref['grid_fraction']:.2f}): {ref['steps_per_s']:,.0f} scenario-steps/s",
-        "steps/s: median of the timed repeats; grid: fraction of the scenario-steps "
-        "whose v_nom was forbidden (candidate grid evaluated); cap: compaction slots.",
+        f"{ref['grid_fraction']:.2f}): {ref['steps_per_s']:,.0f} scenario-steps/s, "
+        f"{ref['steps_per_cpu_s']:,.0f} per CPU-second",
+        "steps/s: scenario-steps per second, median of the timed calls (best: the "
+        "fastest call); CPU: process CPU time / wall time during the timed calls "
+        "(< 1: other processes took the cores; ≤ 2 on 2 cores); steps/CPU-s: per "
+        "second of CPU time, what one busy core gets; grid: fraction of the "
+        "scenario-steps whose v_nom was forbidden (candidate grid evaluated); cap: "
+        "compaction slots; vs NumPy: steps/s ratio to the NumPy reference.",
     ]
     return "\n".join(lines)
 
@@ -1401,22 +1426,23 @@ def run_profile(
     )
     sub = states.take(index)
     parts, single, info = _step_parts(states.config, sub, cap)
-    overhead, _ = time_function(jax.jit(lambda x: x + 1), (jnp.zeros(4, dtype),))
+    overhead, _, _ = time_function(jax.jit(lambda x: x + 1), (jnp.zeros(4, dtype),))
     # Interleaved rounds, so that every part sees the same background load.
-    times: dict[str, list[tuple[float, float]]] = {name: [] for name in parts}
+    times: dict[str, list[tuple[float, float, float]]] = {name: [] for name in parts}
     for _ in range(PROFILE_ROUNDS):
         for name, (fn, args) in parts.items():
             times[name].append(time_function(fn, args))
     rows = []
     for name, t in times.items():
-        median = statistics.median(m for m, _ in t)
-        best = min(b for _, b in t)
+        median = statistics.median(x[0] for x in t)
+        best = min(x[1] for x in t)
         rows.append(
             dict(
                 part=name,
                 us_per_step=median * 1e6,
                 best_us_per_step=best * 1e6,
                 ns_per_scenario=median * 1e9 / batch,
+                cpu_per_wall=statistics.median(x[2] for x in t),
             )
         )
         log(f"{name:<34}{median * 1e6:>10.0f} µs (best {best * 1e6:.0f})")
@@ -1482,12 +1508,12 @@ def format_profile(record: dict[str, Any]) -> str:
         f"average {_fmt_load(record['load_average'])}; a trivial jitted call costs "
         f"{record['dispatch_overhead_us']:.0f} µs",
         "",
-        f"{'part':<34}{'µs/step':>10}{'best µs':>10}{'ns/scenario':>13}",
+        f"{'part':<34}{'µs/step':>10}{'best µs':>10}{'ns/scenario':>13}{'CPU':>6}",
     ]
     for r in record["parts"]:
         lines.append(
             f"{r['part']:<34}{r['us_per_step']:>10.0f}{r['best_us_per_step']:>10.0f}"
-            f"{r['ns_per_scenario']:>13.0f}"
+            f"{r['ns_per_scenario']:>13.0f}{r['cpu_per_wall']:>6.2f}"
         )
     lines += [
         "(each part jitted and vmapped on its own; median of the medians and best of "

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm
+from ttavo_jax.geometry import safe_norm, safe_sqrt
 
 DEGENERATE_MINOR = 1e-6  # m, b = c when L ≤ d (SPEC §2)
 
@@ -74,11 +74,13 @@ def tether_spheroid(
     delta = p_h - p_u
     d = safe_norm(delta)
     d_ok = d > 0
-    axis = jnp.where(d_ok, delta / jnp.where(d_ok, d, 1.0), jnp.array([0.0, 0.0, -1.0], delta.dtype))
+    axis = jnp.where(
+        d_ok, delta / jnp.where(d_ok, d, 1.0), jnp.array([0.0, 0.0, -1.0], delta.dtype)
+    )
     over = length <= d
     a = jnp.where(over, d / 2, length / 2)
     b2 = jnp.where(over, 0.0, (length * length - d * d) / 4)
-    b = jnp.maximum(jnp.sqrt(jnp.maximum(b2, 0.0)), DEGENERATE_MINOR)
+    b = jnp.maximum(safe_sqrt(b2), DEGENERATE_MINOR)
     a = jnp.maximum(a, b)
     return Spheroid((p_u + p_h) / 2, axis, a, b, d, over)
 
@@ -125,14 +127,16 @@ def cross_section(
     h = safe_norm(e[:2])
     ez = e[2]
     h_ok = h > 1e-12
-    e1 = jnp.where(h_ok, e[:2] / jnp.where(h_ok, h, 1.0), jnp.array([1.0, 0.0], e.dtype))
+    e1 = jnp.where(
+        h_ok, e[:2] / jnp.where(h_ok, h, 1.0), jnp.array([1.0, 0.0], e.dtype)
+    )
     lam = jnp.maximum(a * a * ez * ez + b * b * h * h, 1e-300)
     zeta = depth - spheroid.center[2]
     rho = 1.0 - zeta * zeta / lam
     nonempty = rho >= 0
     rho_c = jnp.maximum(rho, 0.0)
-    s1 = jnp.sqrt(rho_c * a * a * b * b / lam)
-    s2 = b * jnp.sqrt(rho_c)
+    s1 = safe_sqrt(rho_c * a * a * b * b / lam)
+    s2 = b * safe_sqrt(rho_c)
     alpha0 = (a * a - b * b) * ez * h * zeta / lam
     center_xy = spheroid.center[:2]
     usv_xy = jnp.asarray(usv_xy)
@@ -182,7 +186,7 @@ def layer_max_distance(section: CrossSection, n_theta: int, mode: str) -> jax.Ar
     def f(c: float) -> jax.Array:
         return (w1 + s1 * c) ** 2 + (s2 * s2) * (1.0 - c * c)
 
-    return jnp.sqrt(jnp.maximum(f(1.0), f(c_min)))
+    return safe_sqrt(jnp.maximum(f(1.0), f(c_min)))
 
 
 def disc_radius(

@@ -35,6 +35,13 @@ def to_body(vec: ArrayLike, heading: ArrayLike) -> jax.Array:
     return jnp.concatenate([c * x + s * y, -s * x + c * y], axis=-1)
 
 
+def safe_sqrt(x: ArrayLike) -> jax.Array:
+    """√max(x, 0) with a finite (zero) gradient where x ≤ 0 (double-where trick)."""
+    x = jnp.asarray(x)
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
 def safe_norm(vec: ArrayLike, axis: int = -1) -> jax.Array:
     """Euclidean norm with a finite gradient at zero (double-where trick)."""
     vec = jnp.asarray(vec)
@@ -139,13 +146,13 @@ def ellipse_foot(
     use_axis = (y1 <= 0) & ~u_ok
     c_safe = jnp.where(c > 0, c, 1.0)
     ax0 = jnp.minimum(jnp.where(c > 0, major * g0_num / c_safe, 0.0), major)
-    ax1 = minor * jnp.sqrt(jnp.maximum(1.0 - (ax0 / major) ** 2, 0.0))
+    ax1 = minor * safe_sqrt(1.0 - (ax0 / major) ** 2)
     x0 = jnp.where(use_axis, ax0, x0)
     x1 = jnp.where(use_axis, ax1, x1)
 
     d0, d1 = y0 - x0, y1 - x1
     sq = d0 * d0 + d1 * d1
-    dist = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
+    dist = safe_sqrt(sq)
     inside = (y0 / major) ** 2 + (y1 / minor) ** 2 < 1.0
     signed = jnp.where(inside, -dist, dist)
     foot0 = jnp.where(p0 < 0, -x0, x0)

@@ -41,7 +41,8 @@ _uses: collections.Counter = collections.Counter()  # per barrier name
 
 
 class DistributedError(RuntimeError):
-    """Another process failed (``str`` names it and carries its message)."""
+    """Another process failed (``str`` names it and carries its message), or
+    ``jax.distributed`` could not start."""
 
 
 def distributed_settings(

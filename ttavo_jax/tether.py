@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm
+from ttavo_jax.geometry import safe_norm, safe_sqrt
 from ttavo_jax.types import Params
 
 
@@ -103,7 +103,7 @@ def separation_rate_limit(
     reach = jnp.maximum(
         jnp.asarray(available_length) ** 2 - jnp.asarray(height) ** 2, 0.0
     )
-    reach = jnp.where(reach > 0, jnp.sqrt(jnp.where(reach > 0, reach, 1.0)), 0.0)
+    reach = safe_sqrt(reach)
     return (reach - d_xy) / dt
 
 

@@ -30,6 +30,7 @@ from ttavo_jax.geometry import (
     ellipse_signed_distance,
     obstacle_semi_axes,
     safe_norm,
+    safe_sqrt,
     to_body,
     unit,
 )
@@ -59,7 +60,7 @@ def segment_clearance_xy(
     tau_c = jnp.clip(tau_c, 0.0, horizon)
     qx, qy = q0x + tau_c * q1x, q0y + tau_c * q1y
     rho_sq = qx * qx + qy * qy
-    rho_min = jnp.where(rho_sq > 0, jnp.sqrt(jnp.where(rho_sq > 0, rho_sq, 1.0)), 0.0)
+    rho_min = safe_sqrt(rho_sq)
     enters = rho_min <= 1.0  # touching counts: clearance −radius
     inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
 
