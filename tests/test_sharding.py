@@ -264,8 +264,8 @@ def test_a_failing_process_stops_the_others(sweep_file, cache, tmp_path):
 # ---------------------------------------------------------- settings (no computation)
 def test_command_line_and_environment_errors(sweep_file, tmp_path, capsys, monkeypatch):
     for var in ("TTAVO_COORDINATOR", "TTAVO_NUM_PROCESSES", "TTAVO_PROCESS_ID",
-                "JAX_COORDINATOR_ADDRESS", "SLURM_STEP_NUM_TASKS",
-                "OMPI_COMM_WORLD_SIZE"):  # fmt: skip
+                "TTAVO_DISTRIBUTED", "JAX_COORDINATOR_ADDRESS",
+                "SLURM_STEP_NUM_TASKS", "OMPI_COMM_WORLD_SIZE"):  # fmt: skip
         monkeypatch.delenv(var, raising=False)
     out = str(tmp_path / "out")
     cases = [
@@ -300,8 +300,8 @@ def test_command_line_and_environment_errors(sweep_file, tmp_path, capsys, monke
 
 def test_distributed_settings_sources(monkeypatch):
     for var in ("TTAVO_COORDINATOR", "TTAVO_NUM_PROCESSES", "TTAVO_PROCESS_ID",
-                "JAX_COORDINATOR_ADDRESS", "SLURM_STEP_NUM_TASKS",
-                "OMPI_COMM_WORLD_SIZE"):  # fmt: skip
+                "TTAVO_DISTRIBUTED", "JAX_COORDINATOR_ADDRESS",
+                "SLURM_STEP_NUM_TASKS", "OMPI_COMM_WORLD_SIZE"):  # fmt: skip
         monkeypatch.delenv(var, raising=False)
     settings = sharding.distributed_settings
     assert settings() == (None, None, None, "none")
@@ -309,6 +309,9 @@ def test_distributed_settings_sources(monkeypatch):
     assert settings()[3] == "none"
     monkeypatch.setenv("SLURM_STEP_NUM_TASKS", "4")
     assert settings()[3] == "cluster"  # jax.distributed detects the rest
+    monkeypatch.setenv("TTAVO_DISTRIBUTED", "0")  # … unless turned off
+    assert settings()[3] == "none"
+    monkeypatch.delenv("TTAVO_DISTRIBUTED")
     monkeypatch.setenv("JAX_COORDINATOR_ADDRESS", "10.0.0.1:1234")
     assert settings()[3] == "jax"
     monkeypatch.setenv("TTAVO_COORDINATOR", "10.0.0.2:1234")

@@ -56,7 +56,8 @@ def distributed_settings(
         (coordinator, num_processes, process_id, mode) with mode ``"explicit"``
         (a coordinator was named), ``"jax"`` (``JAX_COORDINATOR_ADDRESS`` is set),
         ``"cluster"`` (a Slurm step or Open MPI job with several tasks:
-        ``jax.distributed`` detects everything) or ``"none"`` (one process).
+        ``jax.distributed`` detects everything; ``TTAVO_DISTRIBUTED=0`` turns this
+        detection off) or ``"none"`` (one process).
 
     Raises:
         ValueError: a malformed or inconsistent setting (the message names it).
@@ -98,7 +99,9 @@ def distributed_settings(
             "--num-processes/--process-id need --coordinator HOST:PORT (or "
             "TTAVO_COORDINATOR / JAX_COORDINATOR_ADDRESS)"
         )
-    elif any(_int_env(name) > 1 for name in _CLUSTER_TASKS):
+    elif env.get("TTAVO_DISTRIBUTED") != "0" and any(
+        _int_env(name) > 1 for name in _CLUSTER_TASKS
+    ):
         mode = "cluster"
     else:
         mode = "none"
