@@ -194,6 +194,8 @@ def test_default_sweep_file_mirrors_the_builtin():
 
 def test_example_sweep_files_are_valid():
     for path in sorted((ROOT / "sweeps").glob("*.toml")):
+        if path.read_text().lstrip().startswith("[tune]") or "\n[tune]" in path.read_text():
+            continue  # a tuning configuration (ttavo tune), not a sweep file
         sw = load_sweep(path)
         assert sw.points, path
 
