@@ -23,12 +23,7 @@ NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = (
     "01_paper_reproduction.ipynb",
     "02_sensitivity.ipynb",
-    pytest.param(
-        "03_tuning.ipynb",
-        marks=pytest.mark.xfail(
-            reason="tuning notebook in progress at the session stop", strict=False
-        ),
-    ),
+    "03_tuning.ipynb",
 )
 CELL_TIMEOUT_S = 900  # generous: compilation on a loaded 2-core machine
 MAX_BYTES = 2_000_000
