@@ -38,7 +38,7 @@ def rng() -> np.random.Generator:
 # ------------------------------------------------------------------ scenario builders
 def make_obstacles(position, velocity, heading, length, beam, draft, active, dtype):
     """Obstacles from array-likes (N slots, or (B, N) for a batch)."""
-    from ttavo_jax.types import Obstacles
+    from ttavo_jax.core.types import Obstacles
 
     f = lambda x: jnp.asarray(np.asarray(x, float), dtype)  # noqa: E731
     return Obstacles(
@@ -54,7 +54,7 @@ def make_obstacles(position, velocity, heading, length, beam, draft, active, dty
 
 def make_state(state: dict, dtype=jnp.float64):
     """(Observation, PlannerMemory) from a dict of NumPy arrays (see random_states)."""
-    from ttavo_jax.types import Observation, PlannerMemory
+    from ttavo_jax.core.types import Observation, PlannerMemory
 
     f = lambda x: jnp.asarray(np.asarray(x, float), dtype)  # noqa: E731
     obstacles = make_obstacles(

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from ttavo_jax import bench
-from ttavo_jax.rollout import rollout_batch, windowed
-from ttavo_jax.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL
+from ttavo_jax.sim.rollout import rollout_batch, windowed
+from ttavo_jax.core.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL
 
 N_STEPS = 300
 

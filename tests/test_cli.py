@@ -14,7 +14,7 @@ import pytest
 
 from ttavo_jax import cli
 from ttavo_jax.scenarios import load_trajectory
-from ttavo_jax.types import PARAM_KEYS, STATIC_KEYS
+from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 

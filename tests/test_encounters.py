@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ttavo_jax import encounters
-from ttavo_jax.encounters import (
+from ttavo_jax.sim import encounters
+from ttavo_jax.sim.encounters import (
     ENCOUNTER_TYPES,
     EncounterSpec,
     generate,

@@ -1,4 +1,4 @@
-"""ttavo_jax.envelope vs the focal definition and a literal r_disc (SPEC §2)."""
+"""ttavo_jax.core.envelope vs the focal definition and a literal r_disc (SPEC §2)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import reference as ref
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ttavo_jax import envelope
+from ttavo_jax.core import envelope
 
 spheroids = jax.jit(jax.vmap(envelope.tether_spheroid))
 shape_matrices = jax.jit(jax.vmap(lambda s: s.shape_matrix()))

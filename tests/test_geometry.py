@@ -1,4 +1,4 @@
-"""ttavo_jax.geometry vs the dense-sampling reference (SPEC §1-§2)."""
+"""ttavo_jax.core.geometry vs the dense-sampling reference (SPEC §1-§2)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import reference as ref
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from ttavo_jax import geometry
+from ttavo_jax.core import geometry
 
 signed_distance = jax.jit(jax.vmap(geometry.ellipse_signed_distance))
 closest_point = jax.jit(jax.vmap(geometry.ellipse_closest_point))

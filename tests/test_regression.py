@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from ttavo_jax.bench import encounter_batch, planner_inputs
-from ttavo_jax.geometry import wrap
-from ttavo_jax.planner import plan_step, window_size
-from ttavo_jax.rollout import rollout_batch, windowed
-from ttavo_jax.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL, Config
+from ttavo_jax.core.geometry import wrap
+from ttavo_jax.core.planner import plan_step, window_size
+from ttavo_jax.sim.rollout import rollout_batch, windowed
+from ttavo_jax.core.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL, Config
 
 N_SCENARIOS = 16
 N_STEPS = 300

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from ttavo_jax.cli import metrics_summary
-from ttavo_jax.planner import plan_step
-from ttavo_jax.rollout import rollout
+from ttavo_jax.core.planner import plan_step
+from ttavo_jax.sim.rollout import rollout
 from ttavo_jax.scenarios import (
     build,
     load_trajectory,
@@ -26,7 +26,7 @@ from ttavo_jax.scenarios import (
     save_trajectory,
     trajectory_arrays,
 )
-from ttavo_jax.types import (
+from ttavo_jax.core.types import (
     PARAM_KEYS,
     STATIC_KEYS,
     Config,

@@ -31,7 +31,7 @@ from ttavo_jax.scenarios import (
     parse_scenario,
     write_scenario,
 )
-from ttavo_jax.types import PARAM_KEYS, STATIC_KEYS, Params
+from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS, Params
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "sweeps" / "scenarios").glob("*.toml"))

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ttavo_jax import sharding
+from ttavo_jax.sim import sharding
 from ttavo_jax.sweep import cli_main, load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The soft planner step and the differentiable rollout (ttavo_jax.soft).
+"""The soft planner step and the differentiable rollout (ttavo_jax.core.soft).
 
 * As every temperature goes to 0 (× 1e-9) the soft step's command and tether length
   converge to ``plan_step``'s on random states that are not borderline (a decision
@@ -25,13 +25,13 @@ import pytest
 from conftest import make_state, random_states
 from jax.test_util import check_grads
 
-from ttavo_jax import geometry, soft
-from ttavo_jax.planner import evade, plan_step, prelude, selection_cost, window_size
+from ttavo_jax.core import geometry, soft
+from ttavo_jax.core.planner import evade, plan_step, prelude, selection_cost, window_size
 from ttavo_jax.scenarios import build, parse_scenario
-from ttavo_jax.soft import Temperatures, soft_plan_step, soft_rollout
-from ttavo_jax.tether import tether_excess
-from ttavo_jax.types import Config, Params
-from ttavo_jax.vo import (
+from ttavo_jax.core.soft import Temperatures, soft_plan_step, soft_rollout
+from ttavo_jax.core.tether import tether_excess
+from ttavo_jax.core.types import Config, Params
+from ttavo_jax.core.vo import (
     candidate_headings,
     candidate_speeds,
     candidate_velocities,

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from ttavo_jax import report, sweep
-from ttavo_jax.encounters import ENCOUNTER_TYPES
-from ttavo_jax.metrics import run_metrics_dict
+from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
+from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.sweep import DEFAULT_SWEEP_TOML, cli_main, load_sweep
-from ttavo_jax.types import PARAM_KEYS
+from ttavo_jax.core.types import PARAM_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "smoke.toml"
@@ -393,8 +393,8 @@ def test_one_compilation_per_static_combination(tmp_path):
     assert len(chunks) == 8 + 3
     # A run of the batch equals the same run alone (rollout of one scenario), here
     # for a point whose own heading window is narrower than its group's.
-    from ttavo_jax.encounters import take
-    from ttavo_jax.rollout import rollout
+    from ttavo_jax.sim.encounters import take
+    from ttavo_jax.sim.rollout import rollout
 
     for j, s in [(2, 4)]:
         p = sw.points[j]

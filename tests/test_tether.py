@@ -1,4 +1,4 @@
-"""ttavo_jax.tether vs eq. tether_update / tether_velocity (paper §III-A, SPEC §3)."""
+"""ttavo_jax.core.tether vs eq. tether_update / tether_velocity (paper §III-A, SPEC §3)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import reference as ref
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ttavo_jax import tether
-from ttavo_jax.types import PARAM_KEYS, Params
+from ttavo_jax.core import tether
+from ttavo_jax.core.types import PARAM_KEYS, Params
 
 P0 = Params.create()
 

@@ -22,7 +22,7 @@ import pytest
 
 from ttavo_jax import cli, tuning
 from ttavo_jax.report import wilson_interval
-from ttavo_jax.rollout import windowed
+from ttavo_jax.sim.rollout import windowed
 from ttavo_jax.scenarios import apply_overrides, build, load_params_file, load_scenario
 from ttavo_jax.sweep import load_sweep
 

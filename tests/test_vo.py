@@ -1,4 +1,4 @@
-"""ttavo_jax.vo vs a brute-force τ × boundary clearance (SPEC §2, eq. vo).
+"""ttavo_jax.core.vo vs a brute-force τ × boundary clearance (SPEC §2, eq. vo).
 
 SPEC §2 contract: a candidate whose exact clearance
 min_τ dist(r(τ), D_obs) − r_disc is ≥ 0.05 m must be safe, one whose clearance is
@@ -17,8 +17,8 @@ import reference as ref
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from ttavo_jax import geometry, vo
-from ttavo_jax.types import Config, Params
+from ttavo_jax.core import geometry, vo
+from ttavo_jax.core.types import Config, Params
 
 SAFE_ABOVE = 0.05  # m, SPEC §2
 FORBIDDEN_BELOW = -1e-4  # m, SPEC §2

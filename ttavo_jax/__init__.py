@@ -15,9 +15,9 @@ if _os.environ.get("TTAVO_ALLOW_FMA") != "1":
     if "xla_cpu_max_isa" not in _flags:
         _os.environ["XLA_FLAGS"] = (_flags + " --xla_cpu_max_isa=AVX").strip()
 
-from ttavo_jax.planner import plan_step  # noqa: E402
-from ttavo_jax.rollout import rollout, rollout_batch  # noqa: E402
-from ttavo_jax.types import (  # noqa: E402
+from ttavo_jax.core.planner import plan_step  # noqa: E402
+from ttavo_jax.sim.rollout import rollout, rollout_batch  # noqa: E402
+from ttavo_jax.core.types import (  # noqa: E402
     Config,
     Observation,
     Obstacles,

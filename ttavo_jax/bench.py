@@ -43,21 +43,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax.metrics import METRIC_ITERATIONS, RunMetrics, step_metrics
-from ttavo_jax.planner import (
+from ttavo_jax.core.metrics import METRIC_ITERATIONS, RunMetrics, step_metrics
+from ttavo_jax.core.planner import (
     evade,
     finish,
     planner_radius,
     prelude,
     window_size,
 )
-from ttavo_jax.rollout import (
+from ttavo_jax.sim.rollout import (
     _compacted_evasion,
     observe,
     rollout_batch,
     windowed,
 )
-from ttavo_jax.types import (
+from ttavo_jax.core.types import (
     MODE_EMERGENCY,
     MODE_EVASIVE,
     MODE_NOMINAL,
@@ -68,8 +68,8 @@ from ttavo_jax.types import (
     PlannerMemory,
     Scenario,
 )
-from ttavo_jax.vehicles import UsvState, usv_step
-from ttavo_jax.vo import (
+from ttavo_jax.core.vehicles import UsvState, usv_step
+from ttavo_jax.core.vo import (
     candidate_speeds,
     candidate_velocities,
     forbidden,
@@ -1209,8 +1209,8 @@ def _step_parts(config: Config, states: StateBatch, capacity: int):
     r_params, r_obs, r_memory, r_pre = pick(params), pick(obs), pick(memory), pick(pre)
 
     def window_velocities(params, pre, memory):
-        from ttavo_jax.geometry import wrap
-        from ttavo_jax.vo import candidate_headings
+        from ttavo_jax.core.geometry import wrap
+        from ttavo_jax.core.vo import candidate_headings
 
         headings = candidate_headings(config, params, pre.heading_nom)
         admissible = jnp.abs(wrap(headings - memory.heading_cmd)) <= (

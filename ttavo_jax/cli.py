@@ -187,7 +187,7 @@ def simulate_spec(spec, record: bool = True):
     """Build and roll out a ScenarioSpec: (Simulation, trajectory, metrics summary)."""
     import jax
 
-    from ttavo_jax.rollout import rollout
+    from ttavo_jax.sim.rollout import rollout
     from ttavo_jax.scenarios import build
 
     sim = build(spec)
@@ -443,7 +443,7 @@ def dispatch_external(command: str, argv: Sequence[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ttavo_jax.types import MODELS, PLANNERS
+    from ttavo_jax.core.types import MODELS, PLANNERS
 
     parser = _Parser(
         prog="ttavo",

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ttavo_jax.encounters import ENCOUNTER_TYPES
+from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
 from ttavo_jax.scenarios import PARAM_DEFAULTS, STATIC_DEFAULTS, atomic_write
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile

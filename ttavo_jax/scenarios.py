@@ -2,8 +2,8 @@
 
 A scenario file (TOML) is read with :mod:`tomllib`, validated key by key into a
 :class:`ScenarioSpec` (plain Python values), and built into the traced
-:class:`~ttavo_jax.types.Scenario`, the :class:`~ttavo_jax.types.Params`, the static
-:class:`~ttavo_jax.types.Config`, the USV model name and the step count
+:class:`~ttavo_jax.core.types.Scenario`, the :class:`~ttavo_jax.core.types.Params`, the static
+:class:`~ttavo_jax.core.types.Config`, the USV model name and the step count
 (:func:`build`). Every malformed file raises :class:`ScenarioError`, whose ``str`` is
 one line ``<file>: <key>: <message>``.
 
@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax.types import (
+from ttavo_jax.core.types import (
     EMERGENCIES,
     HEADING_SIDES,
     MODELS,
@@ -941,7 +941,7 @@ def trajectory_arrays(
     """The SPEC §7 ``.npz`` contents of a recorded rollout.
 
     Args:
-        trajectory: the :class:`~ttavo_jax.rollout.Trajectory` (any dataclass of
+        trajectory: the :class:`~ttavo_jax.sim.rollout.Trajectory` (any dataclass of
             (K, …) arrays with those field names).
         sim: what was simulated (slot count, config).
         spec: the scenario (for the parameter record and the TOML text).

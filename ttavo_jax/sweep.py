@@ -1,7 +1,7 @@
 """Monte-Carlo safety sweeps: randomised encounters × parameter grids (``ttavo sweep``).
 
 A sweep file (TOML, see the README and ``sweeps/*.toml``) names a scenario count, a
-seed, the run length, the encounter generator's settings (:mod:`ttavo_jax.encounters`)
+seed, the run length, the encounter generator's settings (:mod:`ttavo_jax.sim.encounters`)
 and a parameter grid: one or more ``[[grid]]`` tables, each a Cartesian product over
 SPEC §4 keys (traced or static), ``planner`` and ``model``. The sweep's parameter
 points are the concatenation of those products.
@@ -14,7 +14,7 @@ atomically to ``DIR/chunks/``; ``--resume`` skips the chunks already there (a ru
 killed at any moment resumes to byte-identical results), and a stored hash of the
 resolved sweep refuses to resume a different one.
 
-Scale-out (:mod:`ttavo_jax.sharding`): the chunks run in waves, one per local device
+Scale-out (:mod:`ttavo_jax.sim.sharding`): the chunks run in waves, one per local device
 (``--devices``, default all), each device running the same compiled program, so the
 results are byte-identical on 1 or N devices; with ``jax.distributed``
 (``--coordinator`` … or the environment) each process computes its share of the chunks
@@ -47,10 +47,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax import encounters, sharding
-from ttavo_jax.encounters import ENCOUNTER_TYPES, EncounterSpec
-from ttavo_jax.metrics import run_metrics_dict
-from ttavo_jax.rollout import rollout_batch, windowed
+from ttavo_jax.sim import encounters, sharding
+from ttavo_jax.sim.encounters import ENCOUNTER_TYPES, EncounterSpec
+from ttavo_jax.core.metrics import run_metrics_dict
+from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.scenarios import (
     PARAM_DEFAULTS,
     STATIC_DEFAULTS,
@@ -62,7 +62,7 @@ from ttavo_jax.scenarios import (
     load_params_file,
     read_toml,
 )
-from ttavo_jax.types import MODELS, PARAM_KEYS, PLANNERS, STATIC_KEYS, Config, Params
+from ttavo_jax.core.types import MODELS, PARAM_KEYS, PLANNERS, STATIC_KEYS, Config, Params
 
 if TYPE_CHECKING:
     from ttavo_jax.report import ReportInputs
@@ -903,7 +903,7 @@ def run_sweep(
     (:func:`sharding.run_waves`, :func:`_run_chunks`); every device runs the same
     compiled program on chunks of the same size, so the results do not depend on the
     device count. In a
-    multi-process run (``jax.distributed`` initialized, :mod:`ttavo_jax.sharding`)
+    multi-process run (``jax.distributed`` initialized, :mod:`ttavo_jax.sim.sharding`)
     each process computes its share of the chunks (:func:`sharding.my_chunks`) into
     ``out/chunks/`` (``out`` must be on a filesystem shared by all processes); after
     a barrier process 0 merges every chunk and writes the outputs, the others return

@@ -1,8 +1,8 @@
 """Gradient-based tuning of the planner's parameters with optax (``ttavo tune``).
 
 The hard planner has no useful gradient, so the tuning differentiates the soft
-relaxation of :mod:`ttavo_jax.soft` (``soft.batch_objective``) through closed-loop
-rollouts of randomised encounters (:mod:`ttavo_jax.encounters`), and judges the
+relaxation of :mod:`ttavo_jax.core.soft` (``soft.batch_objective``) through closed-loop
+rollouts of randomised encounters (:mod:`ttavo_jax.sim.encounters`), and judges the
 result with the HARD planner (``rollout.rollout_batch``) on held-out encounters.
 
 A tuning file (TOML; the built-in default is :data:`DEFAULT_TUNE_TOML`, copied in
@@ -19,8 +19,8 @@ A tuning file (TOML; the built-in default is :data:`DEFAULT_TUNE_TOML`, copied i
 * ``[params]``: the starting point — SPEC §4 keys (static ones too: the planner
   variant and extensions under which the tuning runs) and ``planner``;
 * ``[bounds]``: ``key = [low, high]``, optimise that key inside (low, high);
-* ``[temperatures]``: :class:`ttavo_jax.soft.Temperatures`;
-* ``[objective]``: :class:`ttavo_jax.soft.Objective`.
+* ``[temperatures]``: :class:`ttavo_jax.core.soft.Temperatures`;
+* ``[objective]``: :class:`ttavo_jax.core.soft.Objective`.
 
 Parameters stay valid because Adam works on unconstrained raw values θ:
 ``log`` keys are p = p₀·e^θ (relative steps; keys whose start is 0 start at
@@ -55,13 +55,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ttavo_jax import encounters, soft
-from ttavo_jax.encounters import EncounterSpec
+from ttavo_jax.sim import encounters
+from ttavo_jax.core import soft
+from ttavo_jax.sim.encounters import EncounterSpec
 from ttavo_jax.report import mcnemar_exact, wilson_interval
-from ttavo_jax.rollout import windowed
+from ttavo_jax.sim.rollout import windowed
 from ttavo_jax.scenarios import ScenarioError, atomic_write, read_toml
 from ttavo_jax.sweep import chunk_function, parse_sweep
-from ttavo_jax.types import MODELS, STATIC_KEYS, Config, Params
+from ttavo_jax.core.types import MODELS, STATIC_KEYS, Config, Params
 
 EXIT_OK, EXIT_USAGE = 0, 2
 
@@ -121,14 +122,14 @@ start_distance = 30.0     # m
 
 [params]                  # the starting point: the paper's defaults (SPEC §4)
 
-[temperatures]            # soft relaxation (ttavo_jax.soft.Temperatures)
+[temperatures]            # soft relaxation (ttavo_jax.core.soft.Temperatures)
 clearance = 0.075         # m
 cost = 0.006              # (m/s)² per unit weight
 risk = 0.3                # m
 release = 0.075           # m
 tether = 0.015            # m/s
 
-[objective]               # ttavo_jax.soft.Objective
+[objective]               # ttavo_jax.core.soft.Objective
 tracking = 0.02           # per m²
 tether = 1.0              # per m
 domain = 1.0              # per m

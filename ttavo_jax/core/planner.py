@@ -14,17 +14,17 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.envelope import disc_radius
-from ttavo_jax.geometry import safe_norm, wrap
-from ttavo_jax.guidance import los_nominal
-from ttavo_jax.tether import (
+from ttavo_jax.core.envelope import disc_radius
+from ttavo_jax.core.geometry import safe_norm, wrap
+from ttavo_jax.core.guidance import los_nominal
+from ttavo_jax.core.tether import (
     released_length,
     separation,
     separation_rate_limit,
     tether_excess,
     update_length,
 )
-from ttavo_jax.types import (
+from ttavo_jax.core.types import (
     MODE_EMERGENCY,
     MODE_EVASIVE,
     MODE_NOMINAL,
@@ -34,7 +34,7 @@ from ttavo_jax.types import (
     PlannerMemory,
     PlanOutput,
 )
-from ttavo_jax.vo import (
+from ttavo_jax.core.vo import (
     candidate_headings,
     candidate_speeds,
     candidate_velocities,

@@ -14,8 +14,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from ttavo_jax.geometry import obstacle_signed_distance
-from ttavo_jax.types import MODE_EMERGENCY, Obstacles
+from ttavo_jax.core.geometry import obstacle_signed_distance
+from ttavo_jax.core.types import MODE_EMERGENCY, Obstacles
 
 METRIC_ITERATIONS = (
     30  # Newton steps: exact to float round-off (tests/test_geometry.py)

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm, unit
-from ttavo_jax.types import Params
+from ttavo_jax.core.geometry import safe_norm, unit
+from ttavo_jax.core.types import Params
 
 
 def los_nominal(

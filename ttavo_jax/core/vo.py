@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import (
+from ttavo_jax.core.geometry import (
     ellipse_foot,
     ellipse_signed_distance,
     obstacle_semi_axes,
@@ -34,7 +34,7 @@ from ttavo_jax.geometry import (
     to_body,
     unit,
 )
-from ttavo_jax.types import Config, Obstacles, Params
+from ttavo_jax.core.types import Config, Obstacles, Params
 
 
 def segment_clearance_xy(

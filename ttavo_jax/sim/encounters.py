@@ -55,9 +55,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax.geometry import SQRT3, safe_norm, unit
+from ttavo_jax.core.geometry import SQRT3, safe_norm, unit
 from ttavo_jax.scenarios import USV_MODEL_DEFAULTS, ObstacleSpec, ScenarioSpec
-from ttavo_jax.types import Obstacles, Scenario
+from ttavo_jax.core.types import Obstacles, Scenario
 
 ENCOUNTER_TYPES = (
     "head-on",

@@ -8,8 +8,8 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm, unit, wrap
-from ttavo_jax.types import Obstacles, Scenario
+from ttavo_jax.core.geometry import safe_norm, unit, wrap
+from ttavo_jax.core.types import Obstacles, Scenario
 
 
 @jax.tree_util.register_dataclass

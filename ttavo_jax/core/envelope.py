@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm, safe_sqrt
+from ttavo_jax.core.geometry import safe_norm, safe_sqrt
 
 DEGENERATE_MINOR = 1e-6  # m, b = c when L ≤ d (SPEC §2)
 

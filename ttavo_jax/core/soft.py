@@ -58,26 +58,26 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm, unit, wrap
-from ttavo_jax.guidance import los_nominal
-from ttavo_jax.metrics import step_metrics
-from ttavo_jax.planner import (
+from ttavo_jax.core.geometry import safe_norm, unit, wrap
+from ttavo_jax.core.guidance import los_nominal
+from ttavo_jax.core.metrics import step_metrics
+from ttavo_jax.core.planner import (
     SOFT_TETHER_WEIGHT,
     planner_radius,
     selection_cost,
     tether_radius,
 )
-from ttavo_jax.rollout import observe
-from ttavo_jax.tether import (
+from ttavo_jax.sim.rollout import observe
+from ttavo_jax.core.tether import (
     recovered_length,
     released_length,
     separation,
     separation_rate_limit,
     tether_excess,
 )
-from ttavo_jax.types import Config, Observation, Params, PlannerMemory, Scenario
-from ttavo_jax.vehicles import UsvState, first_route_direction, usv_step
-from ttavo_jax.vo import (
+from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory, Scenario
+from ttavo_jax.core.vehicles import UsvState, first_route_direction, usv_step
+from ttavo_jax.core.vo import (
     candidate_headings,
     candidate_speeds,
     candidate_velocities,

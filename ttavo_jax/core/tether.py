@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.geometry import safe_norm, safe_sqrt
-from ttavo_jax.types import Params
+from ttavo_jax.core.geometry import safe_norm, safe_sqrt
+from ttavo_jax.core.types import Params
 
 
 def released_length(

@@ -20,11 +20,11 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ttavo_jax.geometry import unit
-from ttavo_jax.metrics import RunMetrics, step_metrics
-from ttavo_jax.planner import evade, finish, prelude, tether_radius, window_size
-from ttavo_jax.types import Config, Observation, Params, PlannerMemory, Scenario
-from ttavo_jax.vehicles import (
+from ttavo_jax.core.geometry import unit
+from ttavo_jax.core.metrics import RunMetrics, step_metrics
+from ttavo_jax.core.planner import evade, finish, prelude, tether_radius, window_size
+from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory, Scenario
+from ttavo_jax.core.vehicles import (
     UsvState,
     first_route_direction,
     hrov_at,
