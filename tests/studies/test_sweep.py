@@ -22,7 +22,7 @@ from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.sweep import DEFAULT_SWEEP_TOML, cli_main, load_sweep
 from ttavo_jax.core.types import PARAM_KEYS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "sweeps" / "smoke.toml"
 # Subprocesses run without FMA instructions: XLA CPU contracts a·b + c into FMAs in
 # vectorised loops, so float results depend (by ulps) on the batch size; without FMA

@@ -33,7 +33,7 @@ from ttavo_jax.scenarios import (
 )
 from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS, Params
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((ROOT / "sweeps" / "scenarios").glob("*.toml"))
 
 

@@ -25,7 +25,7 @@ import pytest
 from ttavo_jax.sim import sharding
 from ttavo_jax.sweep import cli_main, load_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TIMEOUT = 240  # s, per subprocess (a hung barrier must not hang the suite)
 
 # One static combination (weight_speed is traced), 2 points × 6 scenarios in chunks of

@@ -16,7 +16,7 @@ from ttavo_jax import cli
 from ttavo_jax.scenarios import load_trajectory
 from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 # 40 s (400 steps) like tests/test_rollout.py, so the compiled rollout is shared.
 GOOD = """\

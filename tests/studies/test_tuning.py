@@ -26,7 +26,7 @@ from ttavo_jax.sim.rollout import windowed
 from ttavo_jax.scenarios import apply_overrides, build, load_params_file, load_scenario
 from ttavo_jax.sweep import load_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 TINY = """\
 [tune]
