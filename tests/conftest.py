@@ -19,6 +19,12 @@ from hypothesis import HealthCheck, settings
 
 jax.config.update("jax_enable_x64", True)
 
+# The CLI's float32 determinism (docs/design.md): the package no longer sets it at
+# import, so in-process results match the ``ttavo`` subprocesses bit for bit.
+from ttavo_jax.runtime import deterministic_cpu  # noqa: E402
+
+deterministic_cpu()
+
 settings.register_profile(
     "ci",
     deadline=None,

@@ -1,23 +1,14 @@
 """ttavo_jax: vectorized JAX evaluator of tether-aware collision avoidance (TTA-VO).
 
-Importing the package sets ``--xla_cpu_max_isa=AVX`` in ``XLA_FLAGS`` (unless
-``XLA_FLAGS`` already names a max ISA, or ``TTAVO_ALLOW_FMA=1``): without FMA
-instructions XLA's CPU code gives the same float32 bits whatever the batch size, the
-chunk size or the number of devices, so a sweep's scenario rerun with ``ttavo simulate``
-(a batch of one) reproduces its metrics exactly (README, "Determinism"). It only takes
-effect if JAX's CPU backend has not started yet.
+Importing the package changes no global state (no environment variable, no JAX
+setting). For float32 results that do not depend on the batch size, call
+:func:`deterministic_cpu` before the first JAX computation (the ``ttavo`` command does).
 """
 
-import os as _os
+from importlib import metadata as _metadata
 
-if _os.environ.get("TTAVO_ALLOW_FMA") != "1":
-    _flags = _os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_max_isa" not in _flags:
-        _os.environ["XLA_FLAGS"] = (_flags + " --xla_cpu_max_isa=AVX").strip()
-
-from ttavo_jax.core.planner import plan_step  # noqa: E402
-from ttavo_jax.sim.rollout import rollout, rollout_batch  # noqa: E402
-from ttavo_jax.core.types import (  # noqa: E402
+from ttavo_jax.core.planner import plan_step
+from ttavo_jax.core.types import (
     Config,
     Observation,
     Obstacles,
@@ -26,8 +17,13 @@ from ttavo_jax.core.types import (  # noqa: E402
     PlanOutput,
     Scenario,
 )
+from ttavo_jax.runtime import deterministic_cpu, provenance
+from ttavo_jax.sim.rollout import rollout, rollout_batch
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("ttavo_jax")
+except _metadata.PackageNotFoundError:  # running from a source tree, not installed
+    __version__ = "0.1.0"
 
 __all__ = [
     "Config",
@@ -38,7 +34,9 @@ __all__ = [
     "PlannerMemory",
     "Scenario",
     "__version__",
+    "deterministic_cpu",
     "plan_step",
+    "provenance",
     "rollout",
     "rollout_batch",
 ]
