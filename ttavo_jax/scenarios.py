@@ -556,7 +556,7 @@ def builtin_scenarios() -> list[str]:
     """Names of the scenario files shipped in ``ttavo_jax/data`` (e.g. ``paper``)."""
     from importlib import resources
 
-    data = resources.files("ttavo_jax") / "data"
+    data = resources.files("ttavo_jax.config") / "defaults"
     return sorted(p.name[:-5] for p in data.iterdir() if p.name.endswith(".toml"))
 
 
@@ -570,7 +570,7 @@ def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> Scena
         raise ScenarioError(
             label, "(file)", f"no such built-in scenario (have: {known})"
         )
-    text = (resources.files("ttavo_jax") / "data" / f"{name}.toml").read_text()
+    text = (resources.files("ttavo_jax.config") / "defaults" / f"{name}.toml").read_text()
     return parse_scenario(tomllib.loads(text), label, max_obstacles)
 
 

@@ -1,0 +1,1 @@
+"""Files: atomic writes, trajectory files and results (docs/files.md)."""
