@@ -1,0 +1,270 @@
+"""Certificates of avoidability: a USV and tether trajectory that is safe (docs/avoidability.md).
+
+A certificate is any trajectory of the USV and of the tether length that
+
+* starts from the scenario's initial state and obeys the scenario's vehicle model and
+  limits: it is produced by the simulator's own ``usv_step`` from commands whose
+  water-relative speed is ≤ ``speed_max`` (so ``first-order`` lags and yaw-rate limits
+  hold by construction);
+* keeps L_{−1} = L0, L0 ≤ L_k ≤ L_max and −recovery_rate·Δt ≤ L_k − L_{k−1} ≤
+  release_rate·Δt;
+* is scored by the metrics code of every planner run (``core.metrics.step_metrics`` with
+  ``core.planner.tether_radius`` from the state at step k and L_{k−1}) with
+  d_bd,min > 0 and m_tet,min > 0.
+
+The planner's own rules (heading window, starboard side, speed_min) do not apply, and the
+obstacles' and the HROV's future is known (no observation noise).
+
+The search space is a family of feedback maneuvers (:class:`Maneuver`): track a target
+point that is an offset from the HROV (``anchored = 0``) or from the USV's start
+(``anchored = 1``, "wait"), switching offsets once at ``switch_time``. The tether
+schedule of a path is the shortest one the rates allow that keeps L_k ≥ d_UH[k] + slack
+(:func:`tether_schedule`): a longer tether only widens the tether's planar domain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from ttavo_jax.core.geometry import safe_norm, unit
+from ttavo_jax.core.metrics import step_metrics
+from ttavo_jax.core.planner import tether_radius
+from ttavo_jax.core.types import Config, Observation, Params, Scenario
+from ttavo_jax.core.vehicles import (
+    UsvState,
+    first_route_direction,
+    hrov_at,
+    obstacles_at,
+    usv_step,
+)
+
+TRACKING_GAIN = 0.5  # 1/s, target-tracking gain of the maneuver controller
+TETHER_SLACK = 0.3  # m, L_k − d_UH[k] that the tether schedule keeps where it can
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Maneuver:
+    """One candidate maneuver (docs/avoidability.md, "Search space").
+
+    Attributes:
+        offset_a: (2,) m, target offset before ``switch_time``.
+        offset_b: (2,) m, target offset from ``switch_time`` on.
+        switch_time: () s.
+        anchored: () 0 → offsets from the HROV's position; 1 → from the USV's start.
+    """
+
+    offset_a: jax.Array
+    offset_b: jax.Array
+    switch_time: jax.Array
+    anchored: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Reference:
+    """A USV and tether trajectory, K steps; names as in the trajectory file (docs/files.md).
+
+    Index k is the state at t_k = k·Δt; ``L_tet[k]`` is the length after step k's update.
+    """
+
+    t: jax.Array  # (K,) s
+    p_usv: jax.Array  # (K, 3) m
+    v_usv: jax.Array  # (K, 2) m/s, ground velocity at t_k
+    p_hrov: jax.Array  # (K, 3) m
+    v_hrov: jax.Array  # (K, 2) m/s
+    speed_cmd: jax.Array  # (K,) m/s, water-relative surge command
+    psi_cmd: jax.Array  # (K,) rad
+    L_tet: jax.Array  # (K,) m
+
+
+def _command(scenario: Scenario, params: Params, m: Maneuver, usv, t):
+    """Speed (≤ speed_max) and heading that steer toward the maneuver's target at t."""
+    hrov_p, hrov_v, _ = hrov_at(scenario, t)
+    offset = jnp.where(t < m.switch_time, m.offset_a, m.offset_b)
+    base = jnp.where(m.anchored > 0.5, scenario.usv_position[:2], hrov_p[:2])
+    feed = jnp.where(m.anchored > 0.5, 0.0, 1.0) * hrov_v
+    desired = feed + TRACKING_GAIN * (base + offset - usv.position[:2])
+    water = desired - scenario.current
+    speed = jnp.minimum(safe_norm(water), params.speed_max)
+    heading = jnp.where(
+        safe_norm(water) > 0, jnp.arctan2(water[1], water[0]), usv.heading
+    )
+    return speed, heading, hrov_p, hrov_v
+
+
+def fly(
+    params: Params, scenario: Scenario, m: Maneuver, n_steps: int, model: str
+) -> Reference:
+    """Simulate one maneuver for ``n_steps`` with the scenario's USV model (one scenario).
+
+    Returns a :class:`Reference` whose ``L_tet`` is :func:`tether_schedule`'s.
+    """
+    dt = scenario.dt
+    route_dir = first_route_direction(scenario)
+    dtype = scenario.usv_position.dtype
+    usv0 = UsvState(
+        scenario.usv_position,
+        jnp.zeros(2, dtype),
+        jnp.arctan2(route_dir[1], route_dir[0]),
+        jnp.zeros((), dtype),
+    )
+
+    def step(usv, k):
+        t = k.astype(dtype) * dt
+        speed, heading, hrov_p, hrov_v = _command(scenario, params, m, usv, t)
+        rec = (t, usv.position, usv.velocity, hrov_p, hrov_v, speed, heading)
+        return usv_step(model, usv, speed, heading, scenario), rec
+
+    _, (t, p, v, hp, hv, speed, heading) = jax.lax.scan(
+        step, usv0, jnp.arange(n_steps)
+    )
+    length = tether_schedule(safe_norm(hp - p), params, dt)
+    return Reference(t, p, v, hp, hv, speed, heading, length)
+
+
+def tether_schedule(
+    distance_3d: jax.Array, params: Params, dt: jax.Array, slack: float = TETHER_SLACK
+) -> jax.Array:
+    """(K,) m, the shortest L_k within the rates with L_k ≥ d_UH[k] + slack where possible.
+
+    Backward pass: need_k = max_{j ≥ k} (d_UH[j] + slack − L̇_rel·Δt·(j − k)), the
+    length that still lets the tether reach every later requirement. Forward pass: L_k
+    is need_k clipped into [L_{k−1} − L̇_rec·Δt, min(L_max, L_{k−1} + L̇_rel·Δt)] and
+    ≥ L0, with L_{−1} = L0, so the rate and range limits hold by construction.
+    """
+    k = jnp.arange(distance_3d.shape[0], dtype=distance_3d.dtype)
+    up, down = params.release_rate * dt, params.recovery_rate * dt
+    need = jax.lax.cummax(distance_3d + slack - up * k, reverse=True) + up * k
+    need = jnp.maximum(need, params.tether_length_nominal)
+
+    def step(prev, target):
+        hi = jnp.minimum(params.tether_length_max, prev + up)
+        length = jnp.clip(target, jnp.maximum(prev - down, params.tether_length_nominal), hi)
+        return length, length
+
+    _, length = jax.lax.scan(step, jnp.asarray(params.tether_length_nominal), need)
+    return length
+
+
+def score(
+    config: Config,
+    params: Params,
+    scenario: Scenario,
+    ref: Reference,
+    steps: jax.Array,
+    iterations: int | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """d_bd (S, N), m_tet (S,), r_tether (S, N) of ``ref`` at the steps ``steps`` (S,).
+
+    The planner runs' metrics code: ``tether_radius`` from the state at step k and
+    L_{k−1} (L0 at k = 0), ``step_metrics`` against the true obstacles at t_k.
+    ``iterations`` lowers the signed distance's Newton steps for a cheaper search
+    (None: the metrics' own count).
+    """
+    prev = jnp.concatenate([params.tether_length_nominal[None], ref.L_tet[:-1]])
+    route_dir = jnp.zeros(2, ref.p_usv.dtype)
+
+    def one(k):
+        true_obs = obstacles_at(scenario.obstacles, ref.t[k])
+        obs = Observation(
+            ref.p_usv[k], ref.v_usv[k], ref.p_hrov[k], ref.v_hrov[k], route_dir, true_obs
+        )
+        r = tether_radius(config, params, obs, prev[k])
+        d3 = safe_norm(ref.p_hrov[k] - ref.p_usv[k])
+        dxy = safe_norm(ref.p_hrov[k, :2] - ref.p_usv[k, :2])
+        if iterations is None:
+            m = step_metrics(
+                ref.p_usv[k, :2], true_obs, r, params.hull_radius, ref.L_tet[k], d3, dxy
+            )
+        else:
+            m = _cheap_metrics(ref.p_usv[k, :2], true_obs, r, ref.L_tet[k], d3, iterations)
+        return m.d_bd, m.m_tet, r
+
+    return jax.vmap(one)(steps)
+
+
+def _cheap_metrics(usv_xy, obstacles, r, length, d3, iterations):
+    """``step_metrics`` with fewer Newton steps (search only; never a certificate)."""
+    from ttavo_jax.core.geometry import obstacle_signed_distance
+    from ttavo_jax.core.metrics import StepMetrics
+
+    sd = obstacle_signed_distance(
+        usv_xy,
+        obstacles.position[:, :2],
+        obstacles.heading,
+        obstacles.length,
+        obstacles.beam,
+        iterations,
+    )
+    d_bd = jnp.where(obstacles.active, sd - r, jnp.inf)
+    return StepMetrics(d_bd, d_bd, length - d3, d3)
+
+
+def objective(d_bd: jax.Array, m_tet: jax.Array) -> jax.Array:
+    """() m, search score: min(d_bd,min, 40·(m_tet,min − slack/2)); > 0 ⇒ likely safe.
+
+    The tether term caps the score at 6 m once the schedule keeps its slack, so that
+    among schedules that work the one with the wider boundary margin wins.
+    """
+    return jnp.minimum(jnp.min(d_bd), 40.0 * (jnp.min(m_tet) - 0.5 * TETHER_SLACK))
+
+
+def polar_offsets(radii, n_angles: int) -> jax.Array:
+    """(len(radii)·n_angles, 2) m, offsets on a polar grid (radius 0 once per angle)."""
+    angles = 2 * jnp.pi * jnp.arange(n_angles) / n_angles
+    r = jnp.asarray(radii)[:, None]
+    return (r[..., None] * unit(angles)[None]).reshape(-1, 2)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model", "stride", "iterations"))
+def maneuver_scores(
+    config: Config,
+    params: Params,
+    scenario: Scenario,
+    maneuvers: Maneuver,
+    n_steps: int,
+    model: str,
+    stride: int,
+    iterations: int,
+) -> jax.Array:
+    """(C,) search scores of C maneuvers (leading axis) on one scenario.
+
+    The path is simulated at every step; the boundary distance is sampled every
+    ``stride`` steps (and at the last), with ``iterations`` Newton steps.
+    """
+    steps = jnp.unique(
+        jnp.concatenate([jnp.arange(0, n_steps, stride), jnp.array([n_steps - 1])]),
+        size=(n_steps - 1) // stride + 2,
+        fill_value=n_steps - 1,
+    )
+
+    def one(m):
+        ref = fly(params, scenario, m, n_steps, model)
+        d_bd, _, _ = score(config, params, scenario, ref, steps, iterations)
+        m_tet = ref.L_tet - safe_norm(ref.p_hrov - ref.p_usv)
+        return objective(d_bd, m_tet)
+
+    return jax.lax.map(one, maneuvers, batch_size=64)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model"))
+def verify(
+    config: Config,
+    params: Params,
+    scenario: Scenario,
+    maneuver: Maneuver,
+    n_steps: int,
+    model: str,
+) -> tuple[Reference, jax.Array, jax.Array, jax.Array]:
+    """Fly one maneuver and score every step with the metrics code (one scenario).
+
+    Returns (reference, d_bd (K, N), m_tet (K,), r_tether (K, N)).
+    """
+    ref = fly(params, scenario, maneuver, n_steps, model)
+    d_bd, m_tet, r = score(config, params, scenario, ref, jnp.arange(n_steps))
+    return ref, d_bd, m_tet, r

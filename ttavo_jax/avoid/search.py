@@ -1,0 +1,148 @@
+"""The certificate search over maneuvers (docs/avoidability.md, "Search").
+
+Three stages, each vmapped over a batch of scenarios (one scenario per kernel call):
+
+1. a fixed set of constant-offset maneuvers (a polar grid of offsets from the HROV, and
+   the same offsets from the USV's start: "wait" near a point) scored on a coarse time
+   grid with a cheaper signed distance;
+2. for scenarios whose best score is not clearly positive, a cross-entropy search over
+   two-phase maneuvers (offset, second offset, switch time), started at the best one;
+3. the best few maneuvers of each scenario flown again and scored at every step with
+   the metrics code (``certificate.verify``): the first that is safe is the certificate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ttavo_jax.avoid.certificate import (
+    Maneuver,
+    maneuver_scores,
+    polar_offsets,
+    verify,
+)
+from ttavo_jax.core.types import Config, Params, Scenario
+
+RADII = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0)  # m
+ANGLES = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchSettings:
+    """Static search settings (docs/avoidability.md, "Search").
+
+    Attributes:
+        stride: steps between the boundary-distance samples of stages 1–2.
+        iterations: Newton steps of the signed distance in stages 1–2.
+        cem_rounds, cem_population, cem_elites: stage 2 (0 rounds: off).
+        verify_top: maneuvers per scenario flown in stage 3.
+        accept: m, stage-1 score above which stage 2 is skipped.
+    """
+
+    stride: int = 10
+    iterations: int = 8
+    cem_rounds: int = 4
+    cem_population: int = 96
+    cem_elites: int = 12
+    verify_top: int = 4
+    accept: float = 0.5
+
+
+def base_maneuvers(duration: float, dtype: Any) -> Maneuver:
+    """(C,) stage-1 maneuvers: constant offsets from the HROV, then from the start."""
+    offsets = polar_offsets(RADII, ANGLES).astype(dtype)
+    n = offsets.shape[0]
+    offsets = jnp.concatenate([offsets, offsets])
+    anchored = jnp.concatenate([jnp.zeros(n, dtype), jnp.ones(n, dtype)])
+    switch = jnp.full(2 * n, 2.0 * duration, dtype)
+    return Maneuver(offsets, offsets, switch, anchored)
+
+
+def _stack(maneuvers: list[Maneuver]) -> Maneuver:
+    return jax.tree.map(lambda *x: jnp.concatenate(x), *maneuvers)
+
+
+def _cem_sample(key, mean, std, m_anchor, duration, population):
+    """(P,) two-phase maneuvers around ``mean`` = (a_x, a_y, b_x, b_y, t_s)."""
+    z = mean + std * jax.random.normal(key, (population, 5), mean.dtype)
+    t_s = jnp.clip(z[:, 4], 0.0, duration)
+    anchored = jnp.full(population, m_anchor, mean.dtype)
+    return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored), z
+
+
+def cem(config, params, scenario, start: Maneuver, key, n_steps, model, settings, duration):
+    """Stage 2 for one scenario: (best maneuver, its score) after ``cem_rounds``."""
+    dtype = start.offset_a.dtype
+    mean = jnp.concatenate(
+        [start.offset_a, start.offset_b, jnp.asarray([0.5 * duration], dtype)]
+    )
+    std = jnp.asarray([15.0, 15.0, 15.0, 15.0, 0.25 * duration], dtype)
+    best, best_score = start, jnp.asarray(-jnp.inf, dtype)
+    for r in range(settings.cem_rounds):
+        cands, z = _cem_sample(
+            jax.random.fold_in(key, r), mean, std, start.anchored,
+            duration, settings.cem_population,
+        )
+        s = maneuver_scores(
+            config, params, scenario, cands, n_steps, model,
+            settings.stride, settings.iterations,
+        )
+        order = jnp.argsort(-s)
+        elite = z[order[: settings.cem_elites]]
+        mean, std = elite.mean(0), elite.std(0) + 1e-3
+        i = order[0]
+        better = s[i] > best_score
+        best = jax.tree.map(lambda a, c: jnp.where(better, c[i], a), best, cands)
+        best_score = jnp.maximum(best_score, s[i])
+    return best, best_score
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchResult:
+    """Per scenario of a batch (B,): whether a certificate was found and the maneuver."""
+
+    found: np.ndarray  # (B,) bool
+    maneuver: Maneuver  # leaves (B, …)
+    d_bd_min: np.ndarray  # (B,) m, of the best verified maneuver
+    m_tet_min: np.ndarray  # (B,) m
+    stage: np.ndarray  # (B,) int, 1 or 2 (0: none found)
+
+
+def search_one(
+    config: Config,
+    params: Params,
+    scenario: Scenario,
+    n_steps: int,
+    model: str,
+    key: jax.Array,
+    settings: SearchSettings = SearchSettings(),
+) -> tuple[bool, Maneuver, float, float, int]:
+    """Search one scenario (host loop; kernels jitted): (found, maneuver, d_bd, m_tet, stage)."""
+    duration = float(n_steps) * float(scenario.dt)
+    cands = base_maneuvers(duration, scenario.usv_position.dtype)
+    scores = maneuver_scores(
+        config, params, scenario, cands, n_steps, model,
+        settings.stride, settings.iterations,
+    )
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    tops = [jax.tree.map(lambda x, i=i: x[i], cands) for i in order[: settings.verify_top]]
+    stages = [1] * len(tops)
+    if float(scores[order[0]]) < settings.accept and settings.cem_rounds > 0:
+        best, _ = cem(
+            config, params, scenario, tops[0], key, n_steps, model, settings, duration
+        )
+        tops, stages = [best] + tops, [2] + stages
+    fallback = None
+    for m, stage in zip(tops, stages, strict=True):
+        _, d_bd, m_tet, _ = verify(config, params, scenario, m, n_steps, model)
+        d, t = float(jnp.min(d_bd)), float(jnp.min(m_tet))
+        if d > 0 and t > 0:
+            return True, m, d, t, stage
+        if fallback is None or min(d, t) > min(fallback[2], fallback[3]):
+            fallback = (False, m, d, t, 0)
+    return fallback

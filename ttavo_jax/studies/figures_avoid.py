@@ -1,0 +1,55 @@
+"""Figures of reference trajectories (docs/avoidability.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+
+def reference_figure(
+    arrays: Mapping[str, Any],
+    title: str = "",
+    planner: Mapping[str, Any] | None = None,
+):
+    """Plan view and margins of a reference trajectory, optionally beside a planner's.
+
+    Args:
+        arrays: trajectory-file arrays of the reference (``p_usv`` (K, 3), ``p_hrov``,
+            ``p_obs`` (K, N, 3), ``d_bd`` (K, N), ``m_tet`` (K,), ``t`` (K,)).
+        planner: the same arrays of a planner run of the same encounter, or None.
+
+    Returns:
+        a matplotlib Figure.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    ax, bx = fig.subplots(1, 2, width_ratios=[1.6, 1])
+    runs = [("reference", arrays, "tab:green")]
+    if planner is not None:
+        runs.append(("planner", planner, "tab:red"))
+    p_obs = np.asarray(arrays["p_obs"])
+    for i in range(p_obs.shape[1]):
+        ax.plot(p_obs[:, i, 0], p_obs[:, i, 1], color="0.55", lw=1)
+        ax.annotate(f"vessel {i + 1}", p_obs[0, i, :2], fontsize=8, color="0.4")
+    hrov = np.asarray(arrays["p_hrov"])
+    ax.plot(hrov[:, 0], hrov[:, 1], "k--", lw=1, label="HROV")
+    for name, run, color in runs:
+        p = np.asarray(run["p_usv"])
+        ax.plot(p[:, 0], p[:, 1], color=color, lw=1.5, label=f"USV ({name})")
+        t = np.asarray(run["t"])
+        d = np.min(np.where(np.isfinite(run["d_bd"]), run["d_bd"], np.inf), axis=1)
+        bx.plot(t, d, color=color, label=f"min d_bd ({name})")
+        bx.plot(t, run["m_tet"], color=color, ls=":", label=f"m_tet ({name})")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    bx.axhline(0.0, color="k", lw=0.8)
+    bx.set_xlabel("t [s]")
+    bx.set_ylabel("margin [m]")
+    bx.legend(fontsize=8)
+    fig.suptitle(title)
+    return fig
