@@ -103,7 +103,8 @@ USV_NOMINAL_SPEED = 1.2  # m/s, the USV's speed when tracking the HROV (u0)
 
 def paper_simulation(dtype: Any):
     """The paper scenario (SPEC §4) built with three obstacle slots."""
-    from ttavo_jax.scenarios import build, paper_scenario
+    from ttavo_jax.config.scenario import paper_scenario
+    from ttavo_jax.sim.build import build
 
     return build(paper_scenario(), max_obstacles=3, dtype=dtype)
 

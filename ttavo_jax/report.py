@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
-from ttavo_jax.scenarios import PARAM_DEFAULTS, STATIC_DEFAULTS, atomic_write
+from ttavo_jax.io.atomic import atomic_write
+from ttavo_jax.sim.spec import PARAM_DEFAULTS, STATIC_DEFAULTS
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 MARGINAL = 0.5  # m, a tether-domain breach shallower than this is "marginal"

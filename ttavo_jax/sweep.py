@@ -51,17 +51,11 @@ from ttavo_jax.sim import encounters, sharding
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES, EncounterSpec
 from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.scenarios import (
-    PARAM_DEFAULTS,
-    STATIC_DEFAULTS,
-    ScenarioError,
-    atomic_write,
-    check_param,
-    check_params,
-    dumps_scenario,
-    load_params_file,
-    read_toml,
-)
+from ttavo_jax.config.kit import ConfigError, read_toml
+from ttavo_jax.config.params import check_param, check_params, load_params_file
+from ttavo_jax.config.scenario import dumps_scenario
+from ttavo_jax.io.atomic import atomic_write
+from ttavo_jax.sim.spec import PARAM_DEFAULTS, STATIC_DEFAULTS
 from ttavo_jax.core.types import MODELS, PARAM_KEYS, PLANNERS, STATIC_KEYS, Config, Params
 
 if TYPE_CHECKING:
@@ -89,7 +83,7 @@ TRACE_COUNTS: collections.Counter = collections.Counter()
 COMPILE_COUNTS: collections.Counter = collections.Counter()
 
 
-class SweepError(ScenarioError):
+class SweepError(ConfigError):
     """A malformed sweep file or command line: ``str`` is ``<file>: <key>: <msg>``."""
 
 
@@ -466,7 +460,7 @@ def _setting_value(ctx: str, prefix: str, name: str, value: Any) -> Any:
         )
     try:
         return check_param(ctx, name, value, prefix=prefix)
-    except ScenarioError as err:
+    except ConfigError as err:
         raise SweepError(err.file, err.key, err.message) from None
 
 
@@ -584,7 +578,7 @@ def parse_sweep(
                 )
                 try:
                     checked.append(_setting_value(ctx, "", key, v))
-                except ScenarioError as err:
+                except ConfigError as err:
                     raise SweepError(ctx, sub, err.message) from None
             axes.append((key, checked))
         combos = list(itertools.product(*(v for _, v in axes)))
@@ -600,7 +594,7 @@ def parse_sweep(
                     (0.0, 0.0, 0.0),
                     prefix="",
                 )
-            except ScenarioError as err:
+            except ConfigError as err:
                 key = err.key
                 if key in grid_keys:
                     key = prefix + key
@@ -665,7 +659,7 @@ def load_sweep(
         )
     try:
         data = read_toml(path)
-    except ScenarioError as err:
+    except ConfigError as err:
         raise SweepError(err.file, err.key, err.message) from None
     return parse_sweep(data, path, params_file)
 
@@ -1526,7 +1520,7 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(list(argv) if argv is not None else None)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    except ScenarioError as err:
+    except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_USAGE
     try:
@@ -1561,7 +1555,7 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
             progress=not args.no_progress,
             devices=args.devices,
         )
-    except ScenarioError as err:
+    except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except sharding.DistributedError as err:

@@ -60,7 +60,8 @@ from ttavo_jax.core import soft
 from ttavo_jax.sim.encounters import EncounterSpec
 from ttavo_jax.report import mcnemar_exact, wilson_interval
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.scenarios import ScenarioError, atomic_write, read_toml
+from ttavo_jax.config.kit import ConfigError, read_toml
+from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.sweep import chunk_function, parse_sweep
 from ttavo_jax.core.types import MODELS, STATIC_KEYS, Config, Params
 
@@ -140,7 +141,7 @@ tracking_target = 1.0     # m
 """
 
 
-class TuneError(ScenarioError):
+class TuneError(ConfigError):
     """A malformed tuning file or command line: ``<file>: <key>: <message>``."""
 
 
@@ -514,13 +515,13 @@ def load_tune(path: str | os.PathLike | None) -> TuneConfig:
     try:
         data = read_toml(path)
         text = Path(path).read_text(encoding="utf-8")
-    except ScenarioError as err:
+    except ConfigError as err:
         raise TuneError(err.file, err.key, err.message) from None
     try:
         return parse_tune(data, str(path), text)
     except TuneError:
         raise
-    except ScenarioError as err:  # from the shared sweep validator
+    except ConfigError as err:  # from the shared sweep validator
         raise TuneError(err.file, err.key, err.message) from None
 
 
@@ -1013,7 +1014,7 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
         cfg = load_tune(args.config)
         out = Path(args.out) if args.out else Path(f"tune-{cfg.name}")
         run_tuning(cfg, out, verbose=not args.quiet)
-    except ScenarioError as err:
+    except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_USAGE
     return EXIT_OK

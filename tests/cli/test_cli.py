@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ttavo_jax import cli
-from ttavo_jax.scenarios import load_trajectory
+from ttavo_jax.io.trajectory import load_trajectory
 from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -27,7 +27,8 @@ from jax.test_util import check_grads
 
 from ttavo_jax.core import geometry, soft
 from ttavo_jax.core.planner import evade, plan_step, prelude, selection_cost, window_size
-from ttavo_jax.scenarios import build, parse_scenario
+from ttavo_jax.config.scenario import parse_scenario
+from ttavo_jax.sim.build import build
 from ttavo_jax.core.soft import Temperatures, soft_plan_step, soft_rollout
 from ttavo_jax.core.tether import tether_excess
 from ttavo_jax.core.types import Config, Params

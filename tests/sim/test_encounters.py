@@ -21,7 +21,8 @@ from ttavo_jax.sim.encounters import (
     scenario_spec,
     take,
 )
-from ttavo_jax.scenarios import build, dumps_scenario, noise_key_data, parse_scenario
+from ttavo_jax.config.scenario import dumps_scenario, parse_scenario
+from ttavo_jax.sim.build import build, noise_key_data
 
 DURATION, DT = 120.0, 0.1
 STRAIGHT = EncounterSpec(vessels=(1, 4))

@@ -18,14 +18,9 @@ import pytest
 from ttavo_jax.cli import metrics_summary
 from ttavo_jax.core.planner import plan_step
 from ttavo_jax.sim.rollout import rollout
-from ttavo_jax.scenarios import (
-    build,
-    load_trajectory,
-    paper_scenario,
-    parse_scenario,
-    save_trajectory,
-    trajectory_arrays,
-)
+from ttavo_jax.config.scenario import paper_scenario, parse_scenario
+from ttavo_jax.io.trajectory import load_trajectory, save_trajectory, trajectory_arrays
+from ttavo_jax.sim.build import build
 from ttavo_jax.core.types import (
     PARAM_KEYS,
     STATIC_KEYS,

@@ -23,7 +23,9 @@ import pytest
 from ttavo_jax import cli, tuning
 from ttavo_jax.report import wilson_interval
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.scenarios import apply_overrides, build, load_params_file, load_scenario
+from ttavo_jax.config.params import apply_overrides, load_params_file
+from ttavo_jax.config.scenario import load_scenario
+from ttavo_jax.sim.build import build
 from ttavo_jax.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -169,7 +169,7 @@ def name(file: str, key: str, value: Any) -> str:
 
 
 def vector(file: str, key: str, value: Any, n: int, what: str) -> tuple[float, ...]:
-    """An array of exactly ``n`` finite numbers; ``what`` names it (``"a pair [x, y]"``)."""
+    """An array of exactly ``n`` finite numbers; ``what`` names it (``"a pair"``)."""
     if not isinstance(value, list) or len(value) != n:
         got = f"{len(value)} elements" if isinstance(value, list) else type_name(value)
         raise ConfigError(file, key, f"must be {what}, got {got}")
@@ -199,11 +199,13 @@ def number_range(
 def integer_range(
     file: str, key: str, value: Any, lower: int, upper: int | None = None
 ) -> tuple[int, int]:
-    """A ``[min, max]`` pair (or one integer: min = max) of integers in [lower, upper]."""
+    """A ``[min, max]`` pair (or one integer: min = max), integers in [lower, upper]."""
     if isinstance(value, list):
         if len(value) != 2:
             raise ConfigError(
-                file, key, f"must be [min, max] or an integer, got {len(value)} elements"
+                file,
+                key,
+                f"must be [min, max] or an integer, got {len(value)} elements",
             )
         lo, hi = (
             integer(file, f"{key}[{j}]", v, lower, upper) for j, v in enumerate(value)

@@ -40,7 +40,7 @@ What is drawn (ranges in :class:`EncounterSpec`, all uniform):
   :func:`noise_key_from_seed`).
 
 Obstacle headings are drawn in degrees and converted exactly as the scenario-file
-builder does (:func:`ttavo_jax.scenarios.build`), so an exported encounter rebuilds
+builder does (:func:`ttavo_jax.sim.build.build`), so an exported encounter rebuilds
 into bit-identical arrays.
 """
 
@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.core.geometry import SQRT3, safe_norm, unit
-from ttavo_jax.scenarios import USV_MODEL_DEFAULTS, ObstacleSpec, ScenarioSpec
+from ttavo_jax.sim.spec import USV_MODEL_DEFAULTS, ObstacleSpec, ScenarioSpec
 from ttavo_jax.core.types import Obstacles, Scenario
 
 ENCOUNTER_TYPES = (
@@ -202,7 +202,7 @@ def noise_key_from_seed(seed: jax.Array) -> jax.Array:
     """(2,) uint32 raw key data of a uint32 noise seed: [0, seed].
 
     The one seed→key mapping shared with the scenario files: it equals
-    :func:`ttavo_jax.scenarios.noise_key_data` (``[seed >> 32, seed & 0xffffffff]``)
+    :func:`ttavo_jax.sim.build.noise_key_data` (``[seed >> 32, seed & 0xffffffff]``)
     and ``jax.random.key_data(jax.random.PRNGKey(seed))`` for threefry keys.
     """
     seed = jnp.asarray(seed, jnp.uint32)
@@ -348,7 +348,7 @@ def generate(
         _, _, route_course = _nominal(route, leg_heading, cum, hrov_speed, t_i)
         heading_deg = jnp.rad2deg(route_course) + course_rel_i
         heading_deg = jnp.remainder(heading_deg + 180.0, 360.0) - 180.0
-        heading = jnp.deg2rad(heading_deg)  # as scenarios.build converts it
+        heading = jnp.deg2rad(heading_deg)  # as sim.build.build converts it
         velocity = speed_i * unit(heading)
         _, v_nom, _ = _nominal(route, leg_heading, cum, hrov_speed, t_i)
         w = velocity - v_nom
@@ -476,7 +476,7 @@ def scenario_spec(
     """The scenario file of ONE generated encounter (host arrays, no batch axis).
 
     Floats are written as the float64 value of each stored number, so
-    :func:`ttavo_jax.scenarios.build` of the file reproduces the arrays exactly (in
+    :func:`ttavo_jax.sim.build.build` of the file reproduces the arrays exactly (in
     the same dtype); only the padding of unused obstacle and route slots may differ,
     and it does not change any result.
     """
