@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ttavo_jax.cli import metrics_summary
+from ttavo_jax.studies.run import metrics_summary
 from ttavo_jax.core.planner import plan_step
 from ttavo_jax.sim.rollout import rollout
 from ttavo_jax.config.scenario import paper_scenario, parse_scenario

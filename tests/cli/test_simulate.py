@@ -1,4 +1,4 @@
-"""The ``ttavo`` command line: simulate, paper, errors, lazy subcommands."""
+"""``ttavo simulate``: checks before simulating, trajectory file, --json, reruns."""
 
 from __future__ import annotations
 
@@ -6,63 +6,14 @@ import json
 import os
 import subprocess
 import sys
-import types
-from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_data import GOOD, ROOT, replace, run_cli, write
 
-from ttavo_jax import cli
-from ttavo_jax.io.trajectory import load_trajectory
 from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS
-
-ROOT = Path(__file__).resolve().parents[2]
-
-# 40 s (400 steps) like tests/test_rollout.py, so the compiled rollout is shared.
-GOOD = """\
-planner = "tta-vo"
-[scenario]
-duration = 40.0
-dt = 0.1
-[usv]
-position = [0.0, 0.0, 0.0]
-[hrov]
-position = [0.0, 0.0, -15.0]
-route = [[0.0, 0.0], [30.0, 0.0], [30.0, 60.0]]
-speed = 1.2
-[[obstacle]]
-length = 6.0
-beam = 3.0
-draft = 1.5
-speed = 0.6
-heading_deg = 180.0
-position = [40.0, 0.0, 0.0]
-[[obstacle]]
-length = 4.0
-beam = 2.0
-draft = 1.0
-speed = 0.5
-heading_deg = 90.0
-position = [60.0, -30.0, 0.0]
-"""
-
-
-def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
-    path = tmp_path / name
-    path.write_text(text)
-    return path
-
-
-def replace(old: str, new: str, text: str = GOOD) -> str:
-    assert old in text, old
-    return text.replace(old, new, 1)
-
-
-def run_cli(capsys, *argv) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
+from ttavo_jax.io.trajectory import load_trajectory
+from ttavo_jax.studies import run as run_module
 
 # Each: the scenario text and the key its error must name.
 MALFORMED = {
@@ -154,8 +105,8 @@ def test_missing_file_and_bad_arguments(tmp_path, capsys):
         code, _, err = run_cli(capsys, "simulate", good, *extra)
         assert code == 2, extra
         assert err.count("\n") == 1 and expected in err, (extra, err)
-    code, _, err = run_cli(capsys)
-    assert code == 2 and err.startswith("error: command line: ")
+    code, out, _ = run_cli(capsys)  # `ttavo` alone: help, exit 0 (test_main.py)
+    assert code == 0 and out.startswith("usage: ttavo")
     code, _, err = run_cli(capsys, "simulate", "builtin:nope")
     assert code == 2 and err.startswith("error: builtin:nope: (file): no such")
 
@@ -236,17 +187,114 @@ def test_simulate_writes_trajectory_and_prints_metrics(tmp_path, capsys, monkeyp
     assert f"{d['metrics']['m_tet_min']:.2f}" in stdout
 
 
-def test_external_commands_are_lazy(capsys, monkeypatch):
-    seen = []
-    fake = types.ModuleType("ttavo_jax.bench")
-    fake.cli_main = lambda argv: seen.append(argv) or 0
-    monkeypatch.setitem(sys.modules, "ttavo_jax.bench", fake)
-    assert cli.main(["bench", "--batch", "8"]) == 0
-    assert seen == [["--batch", "8"]]
-    monkeypatch.setitem(sys.modules, "ttavo_jax.tuning", None)  # import fails
-    code, _, err = run_cli(capsys, "tune", "--x")
-    assert code == 2 and "ttavo_jax.tuning is not available" in err
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Fail the test if anything is simulated."""
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("simulated before the outputs were checked")
+
+    monkeypatch.setattr(run_module, "simulate_spec", forbidden)
+
+
+@pytest.mark.parametrize(
+    "plot, message",
+    [
+        ("fig.xyz", "--plot: unsupported figure format 'xyz' (one of "),
+        ("fig.PNGX", "--plot: unsupported figure format 'pngx'"),
+    ],
+)
+def test_bad_plot_format_before_simulating(
+    tmp_path, capsys, no_simulation, plot, message
+):
+    good = write(tmp_path, GOOD)
+    out = tmp_path / "t.npz"
+    code, stdout, err = run_cli(
+        capsys, "simulate", good, "--out", out, "--plot", tmp_path / plot
+    )
+    assert code == 2 and err.count("\n") == 1, err
+    assert err.startswith(f"error: {tmp_path / plot}: {message}"), err
+    assert stdout == "" and not out.exists()
+
+
+def test_unwritable_out_before_simulating(tmp_path, capsys, no_simulation):
+    good = write(tmp_path, GOOD)
+    code, stdout, err = run_cli(capsys, "simulate", good, "--out", "/proc/x.npz")
+    assert code == 2 and err.count("\n") == 1, err
+    assert err.startswith(
+        "error: /proc/x.npz: --out: directory '/proc' is not writable"
+    )
+    code, _, err = run_cli(
+        capsys, "simulate", good, "--out", tmp_path / "t.npz", "--plot", "/proc/f.png"
+    )
+    assert code == 2 and err.startswith("error: /proc/f.png: --plot: directory")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # no probe left
+
+
+def test_list_builtins(capsys):
+    code, out, err = run_cli(capsys, "simulate", "--list")
+    assert code == 0 and err == ""
+    names = out.split()
+    assert "builtin:paper" in names
+    assert all(n.startswith("builtin:") for n in names)
+
+
+def test_json_and_rerun_from_trajectory(tmp_path, capsys, monkeypatch):
+    """--json prints one object at full precision; TRAJ.npz reruns it exactly."""
+    monkeypatch.chdir(tmp_path)
+    scenario = write(tmp_path, GOOD)
+    code, out, err = run_cli(
+        capsys, "simulate", scenario, "--set", "horizon=7.5", "--json"
+    )
+    assert code == 0, err
+    record = json.loads(out)  # the whole of stdout is one JSON object
+    saved = load_trajectory(tmp_path / "s.npz")
+    assert record["metrics"] == saved["metrics"]  # float equality, no rounding
+    assert record["trajectory"] == "s.npz" and record["dtype"] == "float32"
+    assert saved["params"]["dtype"] == "float32" and saved["params"]["horizon"] == 7.5
+    assert saved["params"]["provenance"]["ttavo_jax"]
+
+    code, out, err = run_cli(capsys, "simulate", "s.npz", "--json")
+    assert code == 0, err
+    rerun = json.loads(out)
+    assert rerun["trajectory"] == "s_rerun.npz"  # the input is not overwritten
+    assert rerun["metrics"] == record["metrics"]
+    again = load_trajectory(tmp_path / "s_rerun.npz")
+    assert again["params"]["horizon"] == 7.5
+    for key in ("p_usv", "v_cmd", "m_tet", "d_bd"):
+        np.testing.assert_array_equal(again[key], saved[key])
+
+    code, out, _ = run_cli(capsys, "simulate", "s.npz", "--set", "horizon=6", "--json")
+    assert code == 0 and json.loads(out)["metrics"] != record["metrics"]
+
+
+def test_rerun_keeps_float64(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    scenario = write(tmp_path, replace("duration = 40.0", "duration = 5.0"))
+    code, out, err = run_cli(capsys, "simulate", scenario, "--x64", "--json")
+    assert code == 0, err
+    first = json.loads(out)
+    assert first["dtype"] == "float64"
+    assert load_trajectory(tmp_path / "s.npz")["p_usv"].dtype == np.float64
+    code, out, err = run_cli(capsys, "simulate", "s.npz", "--json")
+    assert code == 0, err
+    rerun = json.loads(out)
+    assert rerun["dtype"] == "float64" and rerun["metrics"] == first["metrics"]
+
+
+def test_bad_trajectory_input(tmp_path, capsys):
+    not_npz = tmp_path / "x.npz"
+    not_npz.write_bytes(b"not a zip file")
+    code, _, err = run_cli(capsys, "simulate", not_npz)
+    assert code == 2 and err.startswith(f"error: {not_npz}: (file): not a trajectory")
     assert err.count("\n") == 1
+    missing = tmp_path / "none.npz"
+    code, _, err = run_cli(capsys, "simulate", missing)
+    assert code == 2 and err == f"error: {missing}: (file): file not found\n"
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    code, _, err = run_cli(capsys, "simulate", other)
+    assert code == 2 and err.startswith(f"error: {other}: scenario: missing")
 
 
 def test_subprocess_error_has_no_traceback(tmp_path):
@@ -266,34 +314,3 @@ def test_subprocess_error_has_no_traceback(tmp_path):
         == f"error: {bad}: obstacle[0].beam: expected a number, got a boolean\n"
     )
     assert proc.stdout == ""
-
-
-def test_paper_command(tmp_path, capsys):
-    """The full 250 s paper scenario, four runs (≈ 1 min on 2 CPU cores)."""
-    out = tmp_path / "paper"
-    code, stdout, err = run_cli(capsys, "paper", "--out", out)
-    assert code == 0, err
-    expected = {
-        "summary.json", "table.md", "fig5b_trajectories_tta-vo.png",
-        "fig5b_trajectories_tta-vo_ext.png", "fig5b_trajectories_planar-vo.png",
-        "fig5b_trajectories_basic-vo.png", "fig6a_tether_length.png",
-        "fig6b_boundary_distance.png", "fig6b_boundary_distance_ext.png",
-        "fig7_ablation.png", "failure_mechanisms.png", "failure_mechanisms_ext.png",
-        "traj_basic-vo.npz", "traj_planar-vo.npz", "traj_tta-vo.npz",
-        "traj_tta-vo_ext.npz",
-    }  # fmt: skip
-    assert expected <= {p.name for p in out.iterdir()}
-    summary = json.loads((out / "summary.json").read_text())
-    runs = summary["runs"]
-    assert set(runs) == {"basic-vo", "planar-vo", "tta-vo", "tta-vo+ext"}
-    tta = runs["tta-vo"]
-    # SPEC §4: the literal method fails in the paper scenario (a result, not a bug)
-    assert tta["d_bd_min_per_obstacle"][0] == pytest.approx(-13.6, abs=0.3)
-    assert tta["m_tet_min"] == pytest.approx(-99.0, abs=3.0)
-    assert 1150 <= tta["emergency_steps"] <= 1300
-    assert not any(r["safe"] for r in runs.values())
-    assert runs["tta-vo+ext"]["params"]["emergency"] == "max-clearance"
-    assert runs["planar-vo"]["tether_length_max"] == pytest.approx(22.5)
-    for name in ("paper tta-vo (Gazebo)", "ours tta-vo", "ours basic-vo"):
-        assert name in stdout
-    assert "| 2.20 | 3.40 | 1.90 |" in stdout  # the paper's row

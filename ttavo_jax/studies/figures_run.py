@@ -1,9 +1,11 @@
-"""Figures of recorded runs (paper Figs. 5-7 and the failure mechanisms of SPEC §4).
+"""Figures of recorded runs (paper Figs. 5-7 and the failure mechanisms of
+docs/method.md §4).
 
-Every function takes arrays — a mapping with the trajectory-file names of SPEC §7, as
-:func:`ttavo_jax.scenarios.load_trajectory` returns it — and returns a
-:class:`matplotlib.figure.Figure`. Figures are built without ``pyplot`` (Agg canvas), so
-nothing here touches global backend state; save with ``fig.savefig(path)``.
+Every function takes arrays — a mapping with the trajectory-file names of
+docs/files.md, as :func:`ttavo_jax.io.trajectory.load_trajectory` returns it — and
+returns a :class:`matplotlib.figure.Figure`. Figures are built without ``pyplot``
+(Agg canvas), so nothing here touches global backend state; save with
+``fig.savefig(path)``.
 """
 
 from __future__ import annotations
@@ -332,7 +334,7 @@ def ablation_figure(
 
 
 def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> Figure:
-    """The failure mechanisms of SPEC §4 over time, one run.
+    """The failure mechanisms of docs/method.md §4 over time, one run.
 
     Panels: centre distance to each vessel against d_risk (mechanism 1); commanded vs
     nominal speed with the step categories (2 braking, 3 lock, 4 V_tet); headings
@@ -341,11 +343,21 @@ def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> 
     fig, axes = _figure(4, 1, size=(10.0, 10.0), sharex=True)
     t = np.asarray(traj["t"])
     codes = step_categories(traj)
+    _distance_panel(axes[0, 0], traj, risk_distance, title)
+    _speed_panel(axes[1, 0], traj, t, codes)
+    _heading_panel(axes[2, 0], traj, t, codes)
+    _tether_panel(axes[3, 0], traj, t, codes)
+    for a in axes[:, 0]:
+        a.grid(alpha=0.3)
+    return fig
+
+
+def _distance_panel(ax, traj: Traj, risk_distance: float, title: str) -> None:
+    """Centre distance and d_bd to each vessel against d_risk (mechanism 1)."""
+    t = np.asarray(traj["t"])
     p_usv = np.asarray(traj["p_usv"])
     p_obs = np.asarray(traj["p_obs"])
     d_bd = np.asarray(traj["d_bd"])
-
-    ax = axes[0, 0]
     centre = np.linalg.norm(p_obs[:, :, :2] - p_usv[:, None, :2], axis=-1)
     for i in range(centre.shape[1]):
         ax.plot(
@@ -369,10 +381,12 @@ def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> 
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_ylim(min(-5.0, float(d_bd.min()) - 2.0), 3 * risk_distance)
     ax.set_ylabel("[m]")
-    ax.set_title(title or "failure mechanisms (SPEC §4)")
+    ax.set_title(title or "failure mechanisms (docs/method.md §4)")
     ax.legend(fontsize=6, ncol=3, loc="upper right")
 
-    bx = axes[1, 0]
+
+def _speed_panel(bx, traj: Traj, t: np.ndarray, codes: np.ndarray) -> None:
+    """Commanded vs nominal speed over the step categories (mechanisms 2-4)."""
     _shade_categories(bx, t, codes)
     bx.plot(
         t,
@@ -391,7 +405,9 @@ def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> 
     bx.set_ylabel("speed [m/s]")
     bx.legend(fontsize=6, ncol=2, loc="upper right")
 
-    cx = axes[2, 0]
+
+def _heading_panel(cx, traj: Traj, t: np.ndarray, codes: np.ndarray) -> None:
+    """Headings ψ_nom, ψ_cmd and the horizontal USV-HROV offset d_xy (mechanism 6)."""
     _shade_categories(cx, t, codes, labels=False)
     v_nom = np.asarray(traj["v_nom"])
     cx.plot(
@@ -410,6 +426,7 @@ def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> 
     )
     cx.set_ylabel("heading [deg]")
     cx2 = cx.twinx()
+    p_usv = np.asarray(traj["p_usv"])
     d_xy = (
         traj["d_xy"]
         if "d_xy" in traj
@@ -419,7 +436,9 @@ def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> 
     cx2.set_ylabel("d_xy [m]", color="tab:green")
     cx.legend(fontsize=6, loc="upper left")
 
-    dx = axes[3, 0]
+
+def _tether_panel(dx, traj: Traj, t: np.ndarray, codes: np.ndarray) -> None:
+    """L_tet, the USV-HROV distance d_UH and the margin m_tet (mechanism 5)."""
     _shade_categories(dx, t, codes, labels=False)
     L = np.asarray(traj["L_tet"])
     m = np.asarray(traj["m_tet"])
@@ -430,9 +449,6 @@ def failure_figure(traj: Traj, risk_distance: float = 30.0, title: str = "") -> 
     dx.set_ylabel("[m]")
     dx.set_xlabel("t [s]")
     dx.legend(fontsize=6, ncol=3, loc="upper left")
-    for a in axes[:, 0]:
-        a.grid(alpha=0.3)
-    return fig
 
 
 def run_figure(traj: Traj, title: str = "") -> Figure:

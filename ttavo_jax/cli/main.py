@@ -1,0 +1,125 @@
+"""The ``ttavo`` parser tree and entry point.
+
+Each command lives in its own module ``ttavo_jax.cli.<command>`` with
+``register(subparsers)`` (adds its subparser and ``set_defaults(run=run)``) and
+``run(args) -> int``. The modules import their workflows inside ``run``, so building
+the parser stays cheap.
+
+One behaviour for every command: bad input anywhere (a file, an option, argparse's
+own checks) is one line ``error: FILE: KEY: message`` on stderr and exit code 2, with
+no traceback; Ctrl-C is one line ``interrupted`` and exit code 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from ttavo_jax.config.kit import ConfigError
+
+EXIT_OK, EXIT_USAGE, EXIT_INTERRUPTED = 0, 2, 130
+COMMANDS = ("simulate", "paper", "sweep", "tune", "bench", "avoid")
+DESCRIPTION = (
+    "TTA-VO tether-aware collision avoidance for USV-HROV systems "
+    "(JAX batch evaluator)."
+)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but an error raises ConfigError("command line", KEY, message)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        key = "(arguments)"
+        if message.startswith("argument "):
+            key, _, message = message[len("argument ") :].partition(": ")
+        raise ConfigError("command line", key, f"{message} (see `{self.prog} --help`)")
+
+
+def command_module(name: str):
+    """``ttavo_jax.cli.<name>``, or None while that command is not written yet."""
+    module_name = f"{__package__}.{name}"
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name == module_name:
+            return None
+        raise
+
+
+def build_parser() -> Parser:
+    """The whole ``ttavo`` parser tree (one subparser per command module)."""
+    from ttavo_jax import __version__
+
+    parser = Parser(prog="ttavo", description=DESCRIPTION)
+    parser.add_argument(
+        "--version", action="version", version=f"%(prog)s {__version__}"
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        module = command_module(name)
+        if module is not None:
+            module.register(sub)
+        elif name in BRIDGE:
+            sub.add_parser(name, help=BRIDGE[name][1], add_help=False)
+    return parser
+
+
+# TEMPORARY bridge until cli/sweep.py, cli/tune.py and cli/bench.py exist: the old
+# modules' ``cli_main(argv) -> int``.
+BRIDGE = {
+    "sweep": ("ttavo_jax.sweep", "Monte-Carlo sweeps over encounters and parameters"),
+    "bench": ("ttavo_jax.bench", "throughput benchmark"),
+    "tune": ("ttavo_jax.tuning", "gradient-based parameter tuning"),
+}
+
+
+def _bridged(argv: Sequence[str]) -> bool:
+    return bool(argv) and argv[0] in BRIDGE and command_module(argv[0]) is None
+
+
+def _run_bridged(command: str, argv: Sequence[str]) -> int:
+    module_name, _ = BRIDGE[command]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ConfigError(
+            "command line", command, f"{module_name} is not available ({err})"
+        ) from None
+    code = module.cli_main(list(argv))
+    return EXIT_OK if code is None else int(code)
+
+
+def _fail(err: ConfigError) -> int:
+    print(f"error: {err}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ttavo`` console script; returns the exit code.
+
+    Applies :func:`ttavo_jax.runtime.deterministic_cpu` first, before JAX starts.
+    """
+    from ttavo_jax.runtime import deterministic_cpu
+
+    deterministic_cpu()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if _bridged(argv):
+            return _run_bridged(argv[0], argv[1:])
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exit_:  # --help, --version
+            return int(exit_.code or 0)
+        if getattr(args, "run", None) is None:  # `ttavo` alone
+            parser.print_help()
+            return EXIT_OK
+        code = args.run(args)
+        return EXIT_OK if code is None else int(code)
+    except ConfigError as err:
+        return _fail(err)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

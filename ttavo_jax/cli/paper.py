@@ -1,0 +1,38 @@
+"""``ttavo paper``: the paper's experiment (:mod:`ttavo_jax.studies.paper`)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    """Add ``paper`` to the ``ttavo`` parser tree."""
+    p = subparsers.add_parser(
+        "paper",
+        help="the paper's scenario: ablation variants, figures, table",
+        description="Run the built-in paper scenario (docs/method.md §4) with "
+        "basic-vo, planar-vo and tta-vo in the paper's configuration and tta-vo with "
+        "every docs/method.md §3 extension; write figures, trajectories, "
+        "summary.json and table.md.",
+    )
+    p.add_argument(
+        "--out",
+        default="paper_out",
+        metavar="DIR",
+        help="output directory (default: paper_out)",
+    )
+    p.add_argument("--x64", action="store_true", help="compute in float64")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``ttavo paper``; ConfigError if ``--out`` cannot be written."""
+    from ttavo_jax.studies.paper import run_paper
+
+    summary = run_paper(
+        args.out, x64=args.x64, log=lambda line: print(line, flush=True)
+    )
+    print()
+    print(summary["table"])
+    print(f"\nfigures, trajectories, summary.json and table.md written to {args.out}/")
+    return 0
