@@ -28,7 +28,7 @@ def test_paper_command(tmp_path, capsys):
     runs = summary["runs"]
     assert set(runs) == {"basic-vo", "planar-vo", "tta-vo", "tta-vo+ext"}
     tta = runs["tta-vo"]
-    # SPEC §4: the literal method fails in the paper scenario (a result, not a bug)
+    # docs/method.md §4: the literal method fails in the paper scenario (a result, not a bug)
     assert tta["d_bd_min_per_obstacle"][0] == pytest.approx(-13.6, abs=0.3)
     assert tta["m_tet_min"] == pytest.approx(-99.0, abs=3.0)
     assert 1150 <= tta["emergency_steps"] <= 1300

@@ -131,10 +131,7 @@ def trajectory_figure(
     p_usv = np.asarray(traj["p_usv"])
     p_hrov = np.asarray(traj["p_hrov"])
     p_obs = np.asarray(traj["p_obs"])
-    psi = np.asarray(traj["psi_obs"])
-    dims = np.asarray(traj["obs_dims"])
-    r_tet = np.asarray(traj["r_tether"])
-    n = dims.shape[0]
+    n = np.asarray(traj["obs_dims"]).shape[0]
     dt = t[1] - t[0] if len(t) > 1 else 1.0
     every = max(1, int(round(snapshot_every / dt)))
     snaps = np.arange(0, len(t), every)
@@ -151,36 +148,7 @@ def trajectory_figure(
             label=_vessel_label(i),
         )
     for k in snaps:
-        alpha = 0.25 + 0.5 * k / max(len(t) - 1, 1)
-        radius = float(np.max(r_tet[k])) if n else 0.0
-        if radius > 0:
-            ax.add_patch(
-                Circle(
-                    p_usv[k, :2],
-                    radius,
-                    fill=False,
-                    ls="--",
-                    lw=0.7,
-                    color="tab:blue",
-                    alpha=alpha,
-                )
-            )
-        ax.plot(*p_usv[k, :2], "o", ms=2.5, color="tab:blue")
-        ax.plot(*p_hrov[k, :2], "s", ms=2.0, color="0.35")
-        for i in range(n):
-            a, b = SQRT3 * dims[i, 0] / 2, SQRT3 * dims[i, 1] / 2
-            ax.add_patch(
-                Ellipse(
-                    p_obs[k, i, :2],
-                    2 * a,
-                    2 * b,
-                    angle=float(np.degrees(psi[k, i])),
-                    fc=VESSEL_COLORS[i % 8],
-                    ec=VESSEL_COLORS[i % 8],
-                    alpha=0.25 * alpha + 0.1,
-                    lw=0.6,
-                )
-            )
+        _draw_snapshot(ax, traj, k, alpha=0.25 + 0.5 * k / max(len(t) - 1, 1))
     for k in snaps[:: max(1, len(snaps) // 8)]:
         ax.annotate(
             f"{t[k]:.0f} s",
@@ -197,6 +165,46 @@ def trajectory_figure(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     return fig
+
+
+def _draw_snapshot(ax, traj: Traj, k: int, alpha: float) -> None:
+    """Step ``k`` of Fig. 5(b): USV and HROV markers, the tether disc and D_obs."""
+    p_usv = np.asarray(traj["p_usv"])
+    p_hrov = np.asarray(traj["p_hrov"])
+    p_obs = np.asarray(traj["p_obs"])
+    psi = np.asarray(traj["psi_obs"])
+    dims = np.asarray(traj["obs_dims"])
+    r_tet = np.asarray(traj["r_tether"])
+    n = dims.shape[0]
+    radius = float(np.max(r_tet[k])) if n else 0.0
+    if radius > 0:
+        ax.add_patch(
+            Circle(
+                p_usv[k, :2],
+                radius,
+                fill=False,
+                ls="--",
+                lw=0.7,
+                color="tab:blue",
+                alpha=alpha,
+            )
+        )
+    ax.plot(*p_usv[k, :2], "o", ms=2.5, color="tab:blue")
+    ax.plot(*p_hrov[k, :2], "s", ms=2.0, color="0.35")
+    for i in range(n):
+        a, b = SQRT3 * dims[i, 0] / 2, SQRT3 * dims[i, 1] / 2
+        ax.add_patch(
+            Ellipse(
+                p_obs[k, i, :2],
+                2 * a,
+                2 * b,
+                angle=float(np.degrees(psi[k, i])),
+                fc=VESSEL_COLORS[i % 8],
+                ec=VESSEL_COLORS[i % 8],
+                alpha=0.25 * alpha + 0.1,
+                lw=0.6,
+            )
+        )
 
 
 def tether_length_figure(
