@@ -116,7 +116,7 @@ def classify(
     if prove:
         from ttavo_jax.avoid.proof import proof_record, prove_unavoidable
 
-        result = prove_unavoidable(params, scenario, n_steps)
+        result = prove_unavoidable(params, scenario, n_steps, model)
         if bool(result.proven):
             cls, proof = UNAVOIDABLE, proof_record(result)
         else:

@@ -1,0 +1,145 @@
+"""Avoidability of many encounters, for sweeps (docs/avoidability.md, "In sweeps").
+
+The class of an encounter depends on the scenario and on the physical parameters only
+(the vehicle and tether limits and the domain's construction), not on the planner's
+rules or weights. A sweep therefore classifies each encounter once per distinct
+physical setting (:func:`physical_key`), usually once per encounter. Results are kept
+in ``DIR/avoidability.npz``, written after every block of encounters, so an interrupted
+sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from ttavo_jax.avoid.classify import AVOIDABLE, UNAVOIDABLE, UNDECIDED, classify
+from ttavo_jax.io.atomic import atomic_write
+
+PHYSICAL_PARAMS = (
+    "tether_length_nominal",
+    "tether_length_max",
+    "release_rate",
+    "recovery_rate",
+    "speed_max",
+    "usv_safety_radius",
+    "sampling_margin",
+)
+PHYSICAL_STATIC = ("depth_layers", "boundary_samples", "envelope_mode")
+BLOCK = 25  # encounters between two saves of the cache
+
+
+def physical_key(config: Any, params: Mapping[str, float], model: str) -> str:
+    """JSON key of what the class depends on: physical parameters, statics, model."""
+    record = {k: float(params[k]) for k in PHYSICAL_PARAMS}
+    record.update({k: getattr(config, k) for k in PHYSICAL_STATIC})
+    record["model"] = model
+    return json.dumps(record, sort_keys=True)
+
+
+def _take(tree, i):
+    return jax.tree.map(lambda x: np.asarray(x)[i], tree)
+
+
+def _load_cache(path: Path, digest: str, n: int) -> dict[str, np.ndarray] | None:
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as f:
+        data = {k: f[k] for k in f.files}
+    if str(data.get("digest")) != digest or data["cls"].shape[0] != n:
+        raise ValueError(
+            f"{path}: avoidability cache is of another sweep or setting; remove it"
+        )
+    return data
+
+
+def _save(path: Path, data: Mapping[str, np.ndarray]) -> None:
+    buffer = io.BytesIO()
+    np.savez(buffer, **data)
+    atomic_write(path, buffer.getvalue())
+
+
+def classify_batch(
+    config: Any,
+    params: Any,
+    scenarios: Any,
+    n_steps: int,
+    model: str,
+    cache: str | Path | None = None,
+    digest: str = "",
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Classify B encounters (host loop over the jitted kernels).
+
+    Args:
+        config, params: the static config and ONE parameter point (no batch axis).
+        scenarios: Scenario pytree with a leading axis B (host or device arrays).
+        n_steps, model: run length and USV model.
+        cache: optional ``.npz`` path holding finished encounters (resumed, and
+            written every ``BLOCK`` encounters, atomically).
+        digest: identifies the sweep and setting in the cache.
+        progress: called with the number of encounters finished.
+
+    Returns:
+        ``cls`` (B,) str, ``d_bd_min``, ``m_tet_min``, ``seconds`` (B,) float,
+        ``argument`` (B,) str, ``done`` (B,) bool.
+    """
+    n = int(np.asarray(scenarios.dt).shape[0])
+    path = Path(cache) if cache is not None else None
+    data = _load_cache(path, digest, n) if path is not None else None
+    if data is None:
+        data = {
+            "cls": np.full(n, "", "<U11"),
+            "argument": np.full(n, "", "<U16"),
+            "d_bd_min": np.full(n, np.nan),
+            "m_tet_min": np.full(n, np.nan),
+            "seconds": np.zeros(n),
+            "done": np.zeros(n, bool),
+            "digest": np.asarray(digest),
+        }
+    todo = [i for i in range(n) if not data["done"][i]]
+    for j, i in enumerate(todo):
+        r = classify(config, params, _take(scenarios, i), n_steps, model,
+                     key=jax.random.key(i))
+        data["cls"][i], data["argument"][i] = r.cls, r.proof.get("argument", "")
+        data["d_bd_min"][i], data["m_tet_min"][i] = r.d_bd_min, r.m_tet_min
+        data["seconds"][i], data["done"][i] = r.seconds, True
+        if path is not None and ((j + 1) % BLOCK == 0 or j + 1 == len(todo)):
+            _save(path, data)
+        if progress is not None:
+            progress(1)
+    return data
+
+
+def reconcile(cls: np.ndarray, planner_safe: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Any safe planner run is a certificate: (classes, n upgraded, n contradictions).
+
+    Args:
+        cls: (B,) classes of the encounters.
+        planner_safe: (B,) bool, some point of the same physical setting ran safe.
+
+    Returns:
+        the classes with undecided → avoidable where a planner ran safe, how many were
+        upgraded, and how many were classed unavoidable although a planner ran safe (a
+        bug in the proof: they are reported and left as they are so it shows).
+    """
+    cls = np.asarray(cls).copy()
+    safe = np.asarray(planner_safe, bool)
+    upgrade = safe & (cls == UNDECIDED)
+    contradictions = int(np.sum(safe & (cls == UNAVOIDABLE)))
+    cls[upgrade] = AVOIDABLE
+    return cls, int(upgrade.sum()), contradictions
+
+
+def digest_of(*parts: Any) -> str:
+    """Short hash of JSON-able parts (sweep hash, physical key)."""
+    text = json.dumps([str(p) for p in parts])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
