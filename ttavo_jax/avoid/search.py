@@ -40,15 +40,18 @@ class SearchSettings:
         stride: steps between the boundary-distance samples of stages 1–2.
         iterations: Newton steps of the signed distance in stages 1–2.
         cem_rounds, cem_population, cem_elites: stage 2 (0 rounds: off).
+        cem_starts: stage 2 runs from each of the best ``cem_starts`` stage-1
+            maneuvers.
         verify_top: maneuvers per scenario flown in stage 3.
         accept: m, stage-1 score above which stage 2 is skipped.
     """
 
     stride: int = 10
     iterations: int = 8
-    cem_rounds: int = 4
-    cem_population: int = 96
-    cem_elites: int = 12
+    cem_rounds: int = 6
+    cem_population: int = 192
+    cem_elites: int = 16
+    cem_starts: int = 3
     verify_top: int = 4
     accept: float = 0.5
 
@@ -133,10 +136,15 @@ def search_one(
     tops = [jax.tree.map(lambda x, i=i: x[i], cands) for i in order[: settings.verify_top]]
     stages = [1] * len(tops)
     if float(scores[order[0]]) < settings.accept and settings.cem_rounds > 0:
-        best, _ = cem(
-            config, params, scenario, tops[0], key, n_steps, model, settings, duration
-        )
-        tops, stages = [best] + tops, [2] + stages
+        starts = [jax.tree.map(lambda x, i=i: x[i], cands)
+                  for i in order[: settings.cem_starts]]
+        runs = [
+            cem(config, params, scenario, m, jax.random.fold_in(key, j), n_steps,
+                model, settings, duration)
+            for j, m in enumerate(starts)
+        ]
+        runs.sort(key=lambda r: -float(r[1]))
+        tops, stages = [r[0] for r in runs] + tops, [2] * len(runs) + stages
     fallback = None
     for m, stage in zip(tops, stages, strict=True):
         _, d_bd, m_tet, _ = verify(config, params, scenario, m, n_steps, model)
