@@ -1,0 +1,481 @@
+"""The tuning file of ``ttavo tune``: schema, validation and parameter transforms.
+
+A tuning file (TOML; the built-in default is the package file
+``ttavo_jax/config/defaults/tune.toml``, :func:`default_text`) has these tables, every
+key optional (docs/files.md lists each key and its check):
+
+* ``[tune]``: ``name``, ``tune`` (the parameters to optimise, docs/method.md §4 keys
+  among :data:`TUNABLE`), ``steps``, ``optimizer`` (:data:`OPTIMIZERS`),
+  ``learning_rate``, ``gradient_clip``, ``batch_size``, ``train_scenarios``,
+  ``validation_scenarios``, ``validate_every``, ``test_scenarios``, ``seed`` /
+  ``validation_seed`` / ``test_seed`` (the three encounter sets are drawn from
+  different seeds, so they are disjoint), ``duration``, ``dt``, ``model``, ``dtype``,
+  ``select`` (:data:`SELECTIONS`);
+* ``[generator]``: encounter generator settings, as in a sweep file;
+* ``[params]``: the starting point — docs/method.md §4 keys (static ones too: the
+  planner variant and extensions under which the tuning runs) and ``planner``;
+* ``[bounds]``: ``key = [low, high]``, optimise that key inside (low, high);
+* ``[temperatures]``: :class:`ttavo_jax.core.soft.Temperatures`;
+* ``[objective]``: :class:`ttavo_jax.core.soft.Objective`.
+
+Parameters stay valid because the optimiser works on unconstrained raw values θ
+(:class:`Transform`): ``log`` keys are p = p₀·e^θ (relative steps; keys whose start is
+0 start at :data:`ZERO_START`), ``interval`` keys p = lo + (hi − lo)·σ(θ).
+
+Every problem raises :class:`~ttavo_jax.config.kit.ConfigError`
+(``<file>: <key>: <message>``) before anything is computed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from ttavo_jax.config import kit
+from ttavo_jax.config.kit import ConfigError
+from ttavo_jax.config.sweep import parse_sweep
+from ttavo_jax.core import soft
+from ttavo_jax.core.types import MODELS, STATIC_KEYS, Config, Params
+from ttavo_jax.sim.encounters import EncounterSpec
+
+# Tunable keys and their default transform: "log" (p₀·e^θ) or (low, high) (sigmoid).
+TUNABLE: dict[str, str | tuple[float, float]] = {
+    "weight_tracking": "log",
+    "weight_smoothness": "log",
+    "weight_speed": "log",
+    "release_threshold": (0.5, 0.99),
+    "horizon": (2.0, 30.0),
+    "release_rate": "log",
+    "distance_gain": "log",
+    "tracking_distance": "log",
+}
+ZERO_START = 0.05  # start of a ``log`` key whose starting value is 0 (weight_speed)
+OPTIMIZERS = ("adam", "adamw", "adabelief", "rmsprop", "sgd")
+SELECTIONS = ("best-validation", "last")
+DTYPES = ("float32", "float64")
+# Upper limits of the counts, so that a typo (10**15 encounters) is refused before
+# anything is allocated; far above any tuning run here (the default has 256 tests).
+MAX_SCENARIOS = 10**6
+MAX_STEPS = 10**6
+
+DEFAULT_SOURCE = "<default tune>"
+
+
+@functools.cache
+def default_text() -> str:
+    """The built-in default tuning file (package data ``config/defaults/tune.toml``)."""
+    path = resources.files("ttavo_jax.config") / "defaults" / "tune.toml"
+    return path.read_text(encoding="utf-8")
+
+
+# --------------------------------------------------------------------------------------
+# Parameter transforms.
+
+
+@dataclasses.dataclass(frozen=True)
+class Transform:
+    """Map between a parameter value and its unconstrained raw value θ.
+
+    Attributes:
+        key: docs/method.md §4 name.
+        kind: ``"log"`` (p = start·e^θ) or ``"interval"`` (p = lo + (hi − lo)σ(θ)).
+        start: the starting value (θ = 0 for ``log``).
+        low, high: the interval (``interval`` only).
+    """
+
+    key: str
+    kind: str
+    start: float
+    low: float = 0.0
+    high: float = 0.0
+
+    def raw0(self) -> float:
+        """θ of the starting value."""
+        if self.kind == "log":
+            return 0.0
+        frac = (self.start - self.low) / (self.high - self.low)
+        return math.log(frac / (1.0 - frac))
+
+    def value(self, raw: jax.Array) -> jax.Array:
+        """The parameter value at θ = ``raw`` (any shape, same shape out)."""
+        if self.kind == "log":
+            return self.start * jnp.exp(raw)
+        return self.low + (self.high - self.low) * jax.nn.sigmoid(raw)
+
+
+def make_transforms(
+    keys: Sequence[str],
+    start: Mapping[str, float],
+    bounds: Mapping[str, tuple[float, float]],
+) -> tuple[Transform, ...]:
+    """Transforms of the tuned ``keys`` from their start values and bounds."""
+    out = []
+    for key in keys:
+        rule = bounds.get(key, TUNABLE[key])
+        value = float(start[key])
+        if rule == "log":
+            out.append(Transform(key, "log", value if value > 0 else ZERO_START))
+        else:
+            lo, hi = rule
+            out.append(Transform(key, "interval", value, float(lo), float(hi)))
+    return tuple(out)
+
+
+def params_from_raw(
+    base: Params, transforms: Sequence[Transform], raw: jax.Array
+) -> Params:
+    """``base`` with the tuned keys replaced by their values at θ = ``raw`` (T,)."""
+    values = {
+        t.key: t.value(raw[i]).astype(raw.dtype) for i, t in enumerate(transforms)
+    }
+    return base.replace(**values)
+
+
+# --------------------------------------------------------------------------------------
+# The validated tuning configuration.
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """A validated tuning file (see the module docstring for the keys)."""
+
+    name: str
+    source: str
+    tune: tuple[str, ...]
+    steps: int
+    optimizer: str
+    learning_rate: float
+    gradient_clip: float
+    batch_size: int
+    train_scenarios: int
+    validation_scenarios: int
+    validate_every: int
+    test_scenarios: int
+    seed: int
+    validation_seed: int
+    test_seed: int
+    duration: float  # s
+    dt: float  # s
+    model: str
+    dtype: str
+    select: str
+    generator: EncounterSpec
+    planner: str
+    config: Config
+    start: tuple[tuple[str, float], ...]  # every traced docs/method.md §4 value
+    static: tuple[tuple[str, Any], ...]  # the static docs/method.md §4 keys
+    file_params: tuple[tuple[str, Any], ...]  # the [params] table as given
+    bounds: tuple[tuple[str, tuple[float, float]], ...]
+    temperatures: tuple[tuple[str, float], ...]
+    objective: soft.Objective
+    text: str  # the TOML source (tune.toml of the outputs)
+
+    @property
+    def n_steps(self) -> int:
+        """Steps per run, K = round(duration / dt)."""
+        return int(round(self.duration / self.dt))
+
+    def transforms(self) -> tuple[Transform, ...]:
+        return make_transforms(self.tune, dict(self.start), dict(self.bounds))
+
+    def start_params(self, dtype: Any) -> Params:
+        return Params.create(dtype, **dict(self.start))
+
+    def temps(self, dtype: Any) -> soft.Temperatures:
+        return soft.Temperatures.create(dtype, **dict(self.temperatures))
+
+
+_TOP_KEYS = ("tune", "generator", "params", "bounds", "temperatures", "objective")
+_TUNE_KEYS = (
+    "name",
+    "tune",
+    "steps",
+    "optimizer",
+    "learning_rate",
+    "gradient_clip",
+    "batch_size",
+    "train_scenarios",
+    "validation_scenarios",
+    "validate_every",
+    "test_scenarios",
+    "seed",
+    "validation_seed",
+    "test_seed",
+    "duration",
+    "dt",
+    "model",
+    "dtype",
+    "select",
+)
+
+
+def _tuned_keys(file: str, keys: Any) -> tuple[str, ...]:
+    if not isinstance(keys, list) or not keys:
+        raise ConfigError(
+            file, "tune.tune", "must be a non-empty array of parameter names"
+        )
+    for j, key in enumerate(keys):
+        if not isinstance(key, str) or key not in TUNABLE:
+            raise ConfigError(
+                file,
+                f"tune.tune[{j}]",
+                f"{key!r} is not tunable (choose from {', '.join(TUNABLE)})",
+            )
+    if len(set(keys)) != len(keys):
+        raise ConfigError(file, "tune.tune", "lists a parameter twice")
+    return tuple(keys)
+
+
+def _counts(file: str, t: Mapping[str, Any]) -> dict[str, int]:
+    """Batch and encounter-set sizes of the ``[tune]`` table."""
+    count = functools.partial(kit.integer, file, maximum=MAX_SCENARIOS)
+    out = {
+        "batch_size": count("tune.batch_size", t["batch_size"], 1),
+        "train_scenarios": count("tune.train_scenarios", t["train_scenarios"], 1),
+    }
+    if out["train_scenarios"] < out["batch_size"]:
+        raise ConfigError(
+            file,
+            "tune.train_scenarios",
+            f"{out['train_scenarios']} is fewer than batch_size {out['batch_size']}",
+        )
+    out["validation_scenarios"] = count(
+        "tune.validation_scenarios", t["validation_scenarios"], 0
+    )
+    out["validate_every"] = kit.integer(
+        file, "tune.validate_every", t["validate_every"], 1
+    )
+    out["test_scenarios"] = count("tune.test_scenarios", t["test_scenarios"], 1)
+    return out
+
+
+def _seeds(file: str, t: Mapping[str, Any]) -> dict[str, int]:
+    seeds = {k: kit.uint32(file, f"tune.{k}", t[k]) for k in _SEED_KEYS}
+    if len(set(seeds.values())) != len(seeds):
+        raise ConfigError(
+            file, "tune.test_seed", "seed, validation_seed and test_seed must differ"
+        )
+    return seeds
+
+
+_SEED_KEYS = ("seed", "validation_seed", "test_seed")
+
+
+def _tune_table(file: str, raw: Any, defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """The checked ``[tune]`` table (defaults filled in) as TuneConfig fields."""
+    raw = kit.table(file, "tune", raw)
+    kit.check_keys(file, "tune.", raw, optional=_TUNE_KEYS)
+    t = {**defaults, **raw}
+    out: dict[str, Any] = {
+        "name": kit.name(file, "tune.name", t["name"]),
+        "tune": _tuned_keys(file, t["tune"]),
+        "steps": kit.integer(file, "tune.steps", t["steps"], 0, MAX_STEPS),
+        "optimizer": kit.choice(file, "tune.optimizer", t["optimizer"], OPTIMIZERS),
+        "learning_rate": kit.positive(file, "tune.learning_rate", t["learning_rate"]),
+        "gradient_clip": kit.positive(file, "tune.gradient_clip", t["gradient_clip"]),
+        **_counts(file, t),
+        **_seeds(file, t),
+    }
+    out["duration"] = kit.positive(file, "tune.duration", t["duration"])
+    out["dt"] = kit.positive(file, "tune.dt", t["dt"])
+    kit.steps(
+        file,
+        "tune.duration",
+        out["duration"],
+        out["dt"],
+        too_short=f"must be ≥ dt ({out['dt']:g} s)",
+    )
+    out["model"] = kit.choice(file, "tune.model", t["model"], MODELS)
+    out["dtype"] = kit.choice(file, "tune.dtype", t["dtype"], DTYPES)
+    out["select"] = kit.choice(file, "tune.select", t["select"], SELECTIONS)
+    return out
+
+
+def _start_point(
+    file: str, data: Mapping[str, Any], defaults: Mapping[str, Any], t: Mapping
+) -> dict[str, Any]:
+    """Generator and starting point, checked by the sweep file's rules (one shared
+    validator): TuneConfig fields ``generator planner config start static
+    file_params``."""
+    params_table = kit.table(file, "params", data.get("params", {}))
+    generator = kit.table(file, "generator", data.get("generator", defaults))
+    sweep = parse_sweep(
+        {
+            "sweep": {
+                "scenarios": 1,
+                "duration": t["duration"],
+                "dt": t["dt"],
+                "model": t["model"],
+            },
+            "generator": generator,
+            "params": params_table,
+        },
+        file,
+    )
+    point = sweep.points[0]
+    if "model" in params_table:
+        raise ConfigError(file, "params.model", "set the model in [tune] model")
+    return {
+        "generator": sweep.generator,
+        "planner": point.setting["planner"],
+        "config": point.config(),
+        "start": point.values,
+        "static": {k: point.setting[k] for k in STATIC_KEYS},
+        "file_params": params_table,
+    }
+
+
+def _bounds(
+    file: str, raw: Any, keys: Sequence[str], start: Mapping[str, float]
+) -> dict[str, tuple[float, float]]:
+    """The ``[bounds]`` table; every tuned interval key's start inside its bounds."""
+    bounds: dict[str, tuple[float, float]] = {}
+    for key, value in kit.table(file, "bounds", raw).items():
+        where = f"bounds.{key}"
+        if key not in TUNABLE:
+            raise ConfigError(file, where, f"{key!r} is not tunable")
+        if key not in keys:
+            raise ConfigError(file, where, f"{key!r} is not in tune.tune")
+        if not isinstance(value, list) or len(value) != 2:
+            raise ConfigError(file, where, "must be a pair [low, high]")
+        lo, hi = (kit.number(file, f"{where}[{j}]", v) for j, v in enumerate(value))
+        if not lo < start[key] < hi:
+            raise ConfigError(
+                file,
+                where,
+                f"the start {start[key]:g} must lie inside ({lo:g}, {hi:g})",
+            )
+        if lo < 0 or (key == "release_threshold" and hi > 1):
+            raise ConfigError(
+                file,
+                where,
+                "outside the parameter's valid range (docs/method.md §4)",
+            )
+        bounds[key] = (lo, hi)
+    for key in keys:
+        rule = bounds.get(key, TUNABLE[key])
+        if rule != "log" and not rule[0] < start[key] < rule[1]:
+            raise ConfigError(
+                file,
+                f"params.{key}",
+                f"start {start[key]:g} outside the default bounds {list(rule)}; "
+                f"give [bounds] {key}",
+            )
+    return bounds
+
+
+def _temperatures(file: str, raw: Any, defaults: Mapping) -> dict[str, float]:
+    raw = kit.table(file, "temperatures", raw)
+    names = [f.name for f in dataclasses.fields(soft.Temperatures)]
+    kit.check_keys(file, "temperatures.", raw, optional=names)
+    merged = {**defaults, **raw}
+    return {k: kit.positive(file, f"temperatures.{k}", merged[k]) for k in names}
+
+
+def _objective(file: str, raw: Any, defaults: Mapping) -> soft.Objective:
+    raw = kit.table(file, "objective", raw)
+    fields = [f.name for f in dataclasses.fields(soft.Objective)]
+    kit.check_keys(file, "objective.", raw, optional=fields)
+    merged = {**defaults, **raw}
+    values = {}
+    for k in fields:
+        x = kit.number(file, f"objective.{k}", merged[k])
+        if x < 0 or (k == "penalty_scale" and x == 0):
+            op = ">" if k == "penalty_scale" else "≥"
+            raise ConfigError(file, f"objective.{k}", f"must be {op} 0, got {x:g}")
+        values[k] = x
+    return soft.Objective(**values)
+
+
+def toml_value(value: Any) -> str:
+    """A TOML literal of a scalar or an array (floats keep their ``repr`` digits)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        text = repr(value)
+        return text if any(c in text for c in ".en") else text + ".0"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    return json.dumps(str(value), ensure_ascii=False)
+
+
+def dumps_tune(data: Mapping[str, Mapping[str, Any]]) -> str:
+    """TOML text of a tuning mapping (top-level tables of scalars and arrays)."""
+    blocks = []
+    for name, table in data.items():
+        rows = [f"[{name}]"] + [f"{k} = {toml_value(v)}" for k, v in table.items()]
+        blocks.append("\n".join(rows))
+    return "\n\n".join(blocks) + "\n"
+
+
+def parse_tune(
+    data: Mapping[str, Any],
+    file: str | os.PathLike = "<tune>",
+    text: str | None = None,
+) -> TuneConfig:
+    """Validate a tuning mapping (as ``tomllib`` returns it) into a TuneConfig.
+
+    Keys left out take their value from :func:`default_text`.
+
+    Args:
+        data: the parsed TOML document.
+        file: name used in error messages (and recorded as ``source``).
+        text: the TOML source, written to the output folder as ``tune.toml``;
+            None (or ""): :func:`dumps_tune` of ``data``.
+
+    Raises:
+        ConfigError: on the first problem (one line naming the file and the key).
+    """
+    file = str(file)
+    defaults = kit.loads_toml(default_text(), DEFAULT_SOURCE)
+    data = kit.table(file, "(document)", data)
+    kit.check_keys(file, "", data, optional=_TOP_KEYS)
+    t = _tune_table(file, data.get("tune", {}), defaults["tune"])
+    start = _start_point(file, data, defaults["generator"], t)
+    bounds = _bounds(file, data.get("bounds", {}), t["tune"], start["start"])
+    temps = _temperatures(file, data.get("temperatures", {}), defaults["temperatures"])
+    objective = _objective(file, data.get("objective", {}), defaults["objective"])
+    items = lambda m: tuple(m.items())  # noqa: E731
+    return TuneConfig(
+        source=file,
+        **t,
+        generator=start["generator"],
+        planner=start["planner"],
+        config=start["config"],
+        start=items(start["start"]),
+        static=items(start["static"]),
+        file_params=items(start["file_params"]),
+        bounds=items(bounds),
+        temperatures=items(temps),
+        objective=objective,
+        text=text or dumps_tune(data),
+    )
+
+
+def load_tune(path: str | os.PathLike | None) -> TuneConfig:
+    """Read and validate a tuning file (``None``: the built-in default).
+
+    Raises:
+        ConfigError: a missing or unreadable file, TOML syntax, or any bad key.
+    """
+    if path is None:
+        text = default_text()
+        return parse_tune(kit.loads_toml(text, DEFAULT_SOURCE), DEFAULT_SOURCE, text)
+    data = kit.read_toml(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:  # it was just read: only a race gets here
+        raise ConfigError(path, "(file)", err.strerror or str(err)) from None
+    return parse_tune(data, path, text)
