@@ -66,12 +66,11 @@ def test_command_modules_are_lazy_and_optional(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ttavo_jax.cli.bench", fake)
     assert cli.main(["bench", "--batch", "8"]) == 0
     assert seen == [8]
-    # no such module (nor an old one to bridge to): one line, exit 2
+    # a command whose module is missing is left out of the tree: one line, exit 2
     monkeypatch.setitem(sys.modules, "ttavo_jax.cli.tune", None)
-    monkeypatch.setitem(sys.modules, "ttavo_jax.tuning", None)
     code, out, err = run_cli(capsys, "tune", "--x")
-    assert code == 2 and err.startswith("error: command line: ")
-    assert err.count("\n") == 1
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("error: command line: COMMAND: invalid choice: 'tune'")
     assert run_cli(capsys)[0] == 0  # the rest of the tree still builds
 
 

@@ -38,7 +38,7 @@ class Parser(argparse.ArgumentParser):
 
 
 def command_module(name: str):
-    """``ttavo_jax.cli.<name>``, or None while that command is not written yet."""
+    """``ttavo_jax.cli.<name>``, or None if it is absent (the command is left out)."""
     module_name = f"{__package__}.{name}"
     try:
         return importlib.import_module(module_name)
@@ -61,34 +61,7 @@ def build_parser() -> Parser:
         module = command_module(name)
         if module is not None:
             module.register(sub)
-        elif name in BRIDGE:
-            sub.add_parser(name, help=BRIDGE[name][1], add_help=False)
     return parser
-
-
-# TEMPORARY bridge until cli/sweep.py, cli/tune.py and cli/bench.py exist: the old
-# modules' ``cli_main(argv) -> int``.
-BRIDGE = {
-    "sweep": ("ttavo_jax.sweep", "Monte-Carlo sweeps over encounters and parameters"),
-    "bench": ("ttavo_jax.bench", "throughput benchmark"),
-    "tune": ("ttavo_jax.tuning", "gradient-based parameter tuning"),
-}
-
-
-def _bridged(argv: Sequence[str]) -> bool:
-    return bool(argv) and argv[0] in BRIDGE and command_module(argv[0]) is None
-
-
-def _run_bridged(command: str, argv: Sequence[str]) -> int:
-    module_name, _ = BRIDGE[command]
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise ConfigError(
-            "command line", command, f"{module_name} is not available ({err})"
-        ) from None
-    code = module.cli_main(list(argv))
-    return EXIT_OK if code is None else int(code)
 
 
 def _fail(err: ConfigError) -> int:
@@ -106,8 +79,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     deterministic_cpu()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        if _bridged(argv):
-            return _run_bridged(argv[0], argv[1:])
         parser = build_parser()
         try:
             args = parser.parse_args(argv)
