@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sweep_data import cli_main
 
+from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.sim import sharding
-from ttavo_jax.sweep import cli_main, load_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 TIMEOUT = 240  # s, per subprocess (a hung barrier must not hang the suite)
@@ -144,7 +145,9 @@ def assert_same_results(a: Path, b: Path) -> None:
         assert x.files == y.files
         for key in x.files:
             np.testing.assert_array_equal(x[key], y[key], err_msg=key)
-    assert (a / "report.md").read_text() == (b / "report.md").read_text()
+    # The same report; its provenance footer names each run's own XLA flags.
+    body = [(x / "report.md").read_text().split("\n---\n")[0] for x in (a, b)]
+    assert body[0] == body[1]
 
 
 def last_session(out: Path) -> dict:

@@ -1,0 +1,581 @@
+"""The sweep file schema: ``[sweep]``, ``[generator]``, ``[params]`` and ``[[grid]]``.
+
+A sweep file (TOML; docs/files.md lists every key, ``sweeps/*.toml`` are examples)
+names a scenario count, a seed, the run length, the encounter generator's settings
+(:mod:`ttavo_jax.config.generator`) and a parameter grid: one or more ``[[grid]]``
+tables, each a Cartesian product over docs/method.md §4 keys (traced or static),
+``planner`` and ``model``. The sweep's points are the concatenation of those products;
+a point that appears in several grids with the same label runs once. Without a file,
+``ttavo sweep`` runs the built-in default (package data ``config/defaults/sweep.toml``,
+also reachable as ``builtin:default``).
+
+Everything here is pure Python: a malformed file raises
+:class:`~ttavo_jax.config.kit.ConfigError` before JAX computes anything and before any
+output folder exists. :func:`check_memory` is the machine-dependent size check the
+sweep workflow runs just before it creates its folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ttavo_jax.config import kit
+from ttavo_jax.config.generator import parse_generator
+from ttavo_jax.config.kit import ConfigError
+from ttavo_jax.config.params import check_param, check_params, load_params_file
+from ttavo_jax.core.types import (
+    MODELS,
+    PARAM_KEYS,
+    PLANNERS,
+    STATIC_KEYS,
+    Config,
+    Params,
+)
+from ttavo_jax.sim.encounters import EncounterSpec
+from ttavo_jax.sim.spec import PARAM_DEFAULTS, STATIC_DEFAULTS
+
+FORMAT_VERSION = 1
+DTYPES = ("float32", "float64")
+BUILTIN = "builtin:default"
+DEFAULT_SOURCE = "<default sweep>"
+# Counts index int32 arrays (point, scenario and chunk indices): bounded by int32.
+MAX_COUNT = 2**31 - 1
+
+# Column order of the point settings (planner and model first, then §4).
+SETTING_KEYS = ("planner", "model") + STATIC_KEYS
+
+# Short names of the docs/method.md §3 extensions in automatic point labels.
+EXTENSION_NAMES = {
+    ("risk_screening", "domain"): "domain-risk",
+    ("emergency", "max-clearance"): "max-clearance",
+    ("tether_constraint", "soft"): "soft-tether",
+    ("recovery_guard", True): "recovery-guard",
+}
+
+TOP_KEYS = ("sweep", "generator", "params", "grid")
+SWEEP_REQUIRED = ("scenarios", "duration", "dt")
+SWEEP_OPTIONAL = ("name", "seed", "chunk_size", "capacity", "dtype", "model")
+
+
+# --------------------------------------------------------------------------------------
+# The resolved sweep.
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One parameter point: static settings and traced values, fully resolved.
+
+    Attributes:
+        label: name in tables and figures (unique within a sweep).
+        settings: (key, value) for ``planner``, ``model`` and every static §4 key.
+        traced: (key, value) for every traced §4 key (:data:`PARAM_KEYS`).
+    """
+
+    label: str
+    settings: tuple[tuple[str, Any], ...]
+    traced: tuple[tuple[str, float], ...]
+
+    @property
+    def setting(self) -> dict[str, Any]:
+        return dict(self.settings)
+
+    @property
+    def values(self) -> dict[str, float]:
+        return dict(self.traced)
+
+    def config(self) -> Config:
+        s = self.setting
+        return Config().replace(planner=s["planner"], **{k: s[k] for k in STATIC_KEYS})
+
+    @property
+    def model(self) -> str:
+        return self.setting["model"]
+
+    @property
+    def group(self) -> tuple[Config, str]:
+        """The static combination: one compilation each."""
+        return self.config(), self.model
+
+    def params(self, dtype: Any) -> Params:
+        return Params.create(dtype, **self.values)
+
+    def file_params(self) -> dict[str, Any]:
+        """The scenario file's ``[params]``: every key that differs from §4."""
+        s = self.setting
+        out: dict[str, Any] = {
+            k: s[k] for k in STATIC_KEYS if s[k] != STATIC_DEFAULTS[k]
+        }
+        out.update({k: v for k, v in self.traced if v != PARAM_DEFAULTS[k]})
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A validated sweep file.
+
+    Attributes:
+        name: sweep name (default output folder ``sweep_out/<name>``).
+        source: the file it came from (for messages).
+        scenarios: number of generated encounters S.
+        seed: PRNG seed; scenario i uses ``fold_in(key(seed), i)``.
+        duration, dt: s, run length and planning period.
+        chunk_size: (scenario, point) runs per compiled batch.
+        capacity: evasion slots per compaction round of ``rollout_batch`` (speed
+            only; the results do not depend on it).
+        dtype: ``"float32"`` | ``"float64"``.
+        generator: encounter generator settings.
+        points: the parameter points P, in grid order.
+        swept: keys that take more than one value over the points.
+    """
+
+    name: str
+    source: str
+    scenarios: int
+    seed: int
+    duration: float
+    dt: float
+    chunk_size: int
+    capacity: int
+    dtype: str
+    generator: EncounterSpec
+    points: tuple[Point, ...]
+    swept: tuple[str, ...]
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    def canonical(self) -> dict[str, Any]:
+        """Everything that determines the results (the hash input), the package
+        version included: a sweep is never resumed by another version."""
+        from ttavo_jax import __version__
+
+        return {
+            "format": FORMAT_VERSION,
+            "ttavo_jax": __version__,
+            "scenarios": self.scenarios,
+            "seed": self.seed,
+            "duration": self.duration,
+            "dt": self.dt,
+            "n_steps": self.n_steps,
+            "chunk_size": self.chunk_size,
+            "capacity": self.capacity,
+            "dtype": self.dtype,
+            "generator": dataclasses.asdict(self.generator),
+            "points": [
+                {"label": p.label, "settings": p.setting, "traced": p.values}
+                for p in self.points
+            ],
+        }
+
+    @property
+    def config_hash(self) -> str:
+        return canonical_hash(self.canonical())
+
+    def groups(self) -> list[tuple[tuple[Config, str], list[int]]]:
+        """Static combinations in order of first appearance, with their points."""
+        out: dict[tuple[Config, str], list[int]] = {}
+        for j, p in enumerate(self.points):
+            out.setdefault(p.group, []).append(j)
+        return list(out.items())
+
+    def point_index(self, text: str) -> int:
+        """A point by label or index (``--point``); ConfigError if there is none."""
+        labels = [p.label for p in self.points]
+        if text in labels:
+            return labels.index(text)
+        try:
+            return int(text)
+        except ValueError:
+            raise ConfigError(
+                "command line",
+                "--point",
+                f"no point labelled {text!r} (see sweep.json)",
+            ) from None
+
+
+def canonical_hash(canonical: Mapping[str, Any]) -> str:
+    """16 hex digits of the SHA-256 of the canonical JSON (sorted keys)."""
+    text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------------------
+# Parsing.
+
+
+def parse_sweep(
+    data: Mapping[str, Any],
+    file: str | os.PathLike = "<sweep>",
+    params_file: str | os.PathLike | None = None,
+) -> Sweep:
+    """Validate a sweep mapping (as ``tomllib`` returns it) into a :class:`Sweep`.
+
+    Args:
+        data: the parsed TOML document.
+        file: name used in error messages.
+        params_file: optional ``--params`` file; its ``[params]`` override the sweep
+            file's ``[params]`` (grid values still win).
+
+    Raises:
+        ConfigError: on the first problem found (one line naming file and key):
+            unknown or missing keys, values out of range, counts beyond
+            :data:`MAX_COUNT`, a run longer than :data:`kit.MAX_STEPS` steps, an empty
+            ``[[grid]]`` table, two points with one label.
+    """
+    ctx = str(file)
+    kit.check_keys(ctx, "", data, ("sweep",), TOP_KEYS[1:])
+    run = _parse_run(ctx, kit.table(ctx, "sweep", data["sweep"]))
+    generator = parse_generator(
+        ctx, kit.table(ctx, "generator", data.get("generator", {}))
+    )
+    base, sources = _base_point(ctx, data, run.pop("model"), params_file)
+    points = _grid_points(ctx, data, base, sources, generator)
+    _check_run_count(ctx, len(points), run["scenarios"])
+    swept = tuple(
+        k
+        for k in SETTING_KEYS + PARAM_KEYS
+        if len({(p.setting | p.values)[k] for p in points}) > 1
+    )
+    return Sweep(
+        source=ctx, generator=generator, points=tuple(points), swept=swept, **run
+    )
+
+
+def _parse_run(ctx: str, sw: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``[sweep]`` table: Sweep fields, plus ``model`` (the base point's)."""
+    kit.check_keys(ctx, "sweep.", sw, SWEEP_REQUIRED, SWEEP_OPTIONAL)
+    name = sw.get("name", Path(ctx).stem if not ctx.startswith("<") else "sweep")
+    dt = kit.positive(ctx, "sweep.dt", sw["dt"])
+    duration = kit.number(ctx, "sweep.duration", sw["duration"])
+    if duration <= 0:
+        raise ConfigError(
+            ctx, "sweep.duration", f"must be ≥ dt ({dt:g} s), got {duration:g}"
+        )
+    kit.steps(
+        ctx, "sweep.duration", duration, dt,
+        too_short=f"must be ≥ dt ({dt:g} s), got {duration:g}",
+    )  # fmt: skip
+    chunk_size = kit.integer(
+        ctx, "sweep.chunk_size", sw.get("chunk_size", 256), 1, MAX_COUNT
+    )
+    capacity = kit.integer(
+        ctx, "sweep.capacity", sw.get("capacity", chunk_size), 1, MAX_COUNT
+    )
+    return {
+        "name": kit.name(ctx, "sweep.name", name),
+        "scenarios": kit.integer(ctx, "sweep.scenarios", sw["scenarios"], 1, MAX_COUNT),
+        "seed": kit.uint32(ctx, "sweep.seed", sw.get("seed", 0)),
+        "duration": duration,
+        "dt": dt,
+        "chunk_size": chunk_size,
+        "capacity": min(capacity, chunk_size),
+        "dtype": kit.choice(ctx, "sweep.dtype", sw.get("dtype", "float32"), DTYPES),
+        "model": kit.choice(ctx, "sweep.model", sw.get("model", "kinematic"), MODELS),
+    }
+
+
+def _check_run_count(ctx: str, n_points: int, n_scenarios: int) -> None:
+    runs = n_points * n_scenarios
+    if runs > MAX_COUNT:
+        raise ConfigError(
+            ctx,
+            "sweep.scenarios",
+            f"{n_points} point(s) × {n_scenarios:,} scenarios is {runs:,} runs, more "
+            f"than the limit of {MAX_COUNT:,}",
+        )
+
+
+def setting_value(ctx: str, key: str, name: str, value: Any) -> Any:
+    """Validate one grid / params value (a §4 key, ``planner`` or ``model``);
+    ``key`` is the full key path for messages."""
+    if name == "planner":
+        return kit.choice(ctx, key, value, PLANNERS)
+    if name == "model":
+        return kit.choice(ctx, key, value, MODELS)
+    if name not in PARAM_KEYS and name not in STATIC_KEYS:
+        raise ConfigError(ctx, key, "unknown key (not a docs/method.md §4 parameter)")
+    try:
+        return check_param(ctx, name, value, prefix="")
+    except ConfigError as err:
+        raise ConfigError(ctx, key, err.message) from None
+
+
+def _base_point(ctx: str, data: Mapping[str, Any], model: str, params_file):
+    """Base point (§4 defaults < ``[params]`` < ``--params``) and each key's file."""
+    base: dict[str, Any] = {
+        "planner": "tta-vo",
+        "model": model,
+        **STATIC_DEFAULTS,
+        **PARAM_DEFAULTS,
+    }
+    sources: dict[str, str] = {"": ctx}
+    params = kit.table(ctx, "params", data.get("params", {}))
+    for key, value in params.items():
+        base[key] = setting_value(ctx, f"params.{key}", key, value)
+        sources[key] = ctx
+    if params_file is not None:
+        for key, value in load_params_file(params_file).items():
+            base[key] = value
+            sources[key] = str(params_file)
+    return base, sources
+
+
+def _grid_tables(ctx: str, data: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The ``[[grid]]`` tables (a single ``[grid]`` is one); none: the base point."""
+    if "grid" not in data:
+        return [{}]
+    raw = data["grid"]
+    if isinstance(raw, dict):
+        if not raw:
+            raise ConfigError(ctx, "grid", _EMPTY_GRID)
+        return [raw]
+    if not isinstance(raw, list) or not all(isinstance(g, dict) for g in raw):
+        raise ConfigError(
+            ctx, "grid", "must be a table or an array of tables ([[grid]])"
+        )
+    for g, table in enumerate(raw):
+        if not table:
+            raise ConfigError(
+                ctx, f"grid[{g}]" if len(raw) > 1 else "grid", _EMPTY_GRID
+            )
+    return raw or [{}]
+
+
+_EMPTY_GRID = (
+    "empty grid table: name at least one key, or give it a label to run the base "
+    "point (a sweep without [[grid]] runs the base point)"
+)
+
+
+def _grid_axes(ctx: str, prefix: str, table: Mapping[str, Any]):
+    """A grid table's (key, checked values) axes, in file order."""
+    axes: list[tuple[str, list[Any]]] = []
+    for key, raw in table.items():
+        if key == "label":
+            continue
+        values = raw if isinstance(raw, list) else [raw]
+        if not values:
+            raise ConfigError(ctx, f"{prefix}{key}", "must list at least one value")
+        checked = []
+        for j, v in enumerate(values):
+            sub = f"{prefix}{key}[{j}]" if isinstance(raw, list) else f"{prefix}{key}"
+            checked.append(setting_value(ctx, sub, key, v))
+        axes.append((key, checked))
+    return axes
+
+
+def _grid_points(ctx, data, base, sources, generator: EncounterSpec) -> list[Point]:
+    """Every grid table's product, resolved over the base point; a point equal to an
+    earlier one with the same label runs once; equal labels otherwise are an error."""
+    tables = _grid_tables(ctx, data)
+    points: list[Point] = []
+    where: list[str] = []  # the grid table of each point (messages)
+    for g, table in enumerate(tables):
+        prefix = f"grid[{g}]." if len(tables) > 1 else "grid."
+        label = table.get("label")
+        if label is not None and (not isinstance(label, str) or not label):
+            raise ConfigError(ctx, f"{prefix}label", "must be a non-empty string")
+        axes = _grid_axes(ctx, prefix, table)
+        grid_keys = {k for k, _ in axes}
+        combos = list(itertools.product(*(v for _, v in axes)))
+        for combo in combos:
+            resolved = {**base, **dict(zip([k for k, _ in axes], combo, strict=True))}
+            _cross_check(ctx, prefix, resolved, sources, grid_keys, generator)
+            point = Point(
+                _point_label(label, resolved, base, axes, len(combos)),
+                tuple((k, resolved[k]) for k in SETTING_KEYS),
+                tuple((k, float(resolved[k])) for k in PARAM_KEYS),
+            )
+            if point in points:  # the same point, the same label: run once
+                continue
+            _check_unique(ctx, prefix, label, point, points, where)
+            points.append(point)
+            where.append(prefix.rstrip("."))
+    return points
+
+
+def _check_unique(ctx, prefix, label, point: Point, points, where) -> None:
+    key = f"{prefix}label" if label is not None else prefix.rstrip(".")
+    for j, other in enumerate(points):
+        if other.label == point.label:
+            raise ConfigError(
+                ctx,
+                key,
+                f"point label {point.label!r} is also point {j}'s ({where[j]}): "
+                "labels must be unique (give the points distinct labels)",
+            )
+        if (other.settings, other.traced) == (point.settings, point.traced):
+            raise ConfigError(
+                ctx,
+                key,
+                f"point {point.label!r} has the same settings as point {j} "
+                f"{other.label!r} ({where[j]}): each point runs once, under one label",
+            )
+
+
+def _cross_check(ctx, prefix, resolved, sources, grid_keys, generator) -> None:
+    """Cross-parameter checks (speed range, L0 vs the deepest HROV…) of one point."""
+    try:
+        check_params(
+            resolved,
+            {**sources, **{k: ctx for k in grid_keys}},
+            (0.0, 0.0, -generator.hrov_depth[1]),
+            (0.0, 0.0, 0.0),
+            prefix="",
+        )
+    except ConfigError as err:
+        key = err.key
+        if key in grid_keys:
+            key = prefix + key
+        elif sources.get(key) == ctx:
+            key = "params." + key
+        raise ConfigError(err.file, key, err.message) from None
+
+
+def format_value(value: Any) -> str:
+    """A setting's text in labels and tables (``true``, ``0.5``, ``tta-vo``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _auto_label(settings: Mapping[str, Any], base: Mapping[str, Any]) -> str:
+    """``planner`` plus what differs from the sweep's base point."""
+    parts = [str(settings["planner"])]
+    for key in SETTING_KEYS[1:] + PARAM_KEYS:
+        value = settings[key]
+        if value != base[key]:
+            parts.append(
+                EXTENSION_NAMES.get((key, value), f"{key}={format_value(value)}")
+            )
+    return "+".join(parts)
+
+
+def _point_label(label, resolved, base, axes, n_combos: int) -> str:
+    if label is None:
+        return _auto_label(resolved, base)
+    if n_combos == 1:
+        return label
+    varying = [k for k, v in axes if len(v) > 1]
+    return (
+        f"{label}("
+        + ",".join(f"{k}={format_value(resolved[k])}" for k in varying)
+        + ")"
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Files.
+
+
+def default_text() -> str:
+    """The built-in default sweep's TOML text (package data)."""
+    return (resources.files("ttavo_jax.config") / "defaults" / "sweep.toml").read_text()
+
+
+def load_sweep(
+    path: str | os.PathLike | None, params_file: str | os.PathLike | None = None
+) -> Sweep:
+    """Read and validate a sweep file (``None`` or ``"builtin:default"``: the built-in
+    default sweep, reported as ``<default sweep>``)."""
+    if path is None or str(path) == BUILTIN:
+        data = kit.loads_toml(default_text(), DEFAULT_SOURCE)
+        return parse_sweep(data, DEFAULT_SOURCE, params_file)
+    return parse_sweep(kit.read_toml(path), path, params_file)
+
+
+# --------------------------------------------------------------------------------------
+# Size check (machine-dependent: run just before the output folder is created).
+
+# Calibrated with XLA's memory_analysis() of the chunk function on CPU (float32,
+# smoke and default sweeps): about 100–200 words per run and 14–16 words per
+# (heading, speed, vessel) candidate of one evasion slot, for the window the planner
+# uses. The estimate below is an upper bound: it counts the whole heading fan.
+_RUN_WORDS = (256, 64)  # per run: constant + per vessel slot
+_CANDIDATE_WORDS = 16
+# Host memory per run (metric arrays and the results table as Python text, ≈ 80 B per
+# cell) and per scenario (generated arrays and their table).
+_RUN_HOST_BYTES = (80 * 60 + 24 * 20, 80 * 12 + 24)  # constant, per vessel slot
+_SCENARIO_HOST_BYTES = (60 * 12 + 8 * 16 + 4 * 64, 60 * 9 + 8 * 10 + 4 * 32)
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory (``SC_PHYS_PAGES × SC_PAGE_SIZE``), None if unknown."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_estimate(sweep: Sweep) -> dict[str, int]:
+    """Estimated peak bytes of a sweep: ``chunk`` (one compiled chunk's inputs and
+    working set) and ``host`` (every scenario and every run's results on the host).
+
+    A sweep records no trajectory, so neither depends on the step count.
+    """
+    itemsize = 8 if sweep.dtype == "float64" else 4
+    n = sweep.generator.slots
+    fan = max(p.setting["heading_samples"] * p.setting["speed_samples"]
+              for p in sweep.points)  # fmt: skip
+    chunk = itemsize * (
+        sweep.chunk_size * (_RUN_WORDS[0] + _RUN_WORDS[1] * n)
+        + sweep.capacity * _CANDIDATE_WORDS * fan * n
+    )
+    runs = len(sweep.points) * sweep.scenarios
+    host = runs * (_RUN_HOST_BYTES[0] + _RUN_HOST_BYTES[1] * n) + sweep.scenarios * (
+        _SCENARIO_HOST_BYTES[0] + _SCENARIO_HOST_BYTES[1] * n
+    )
+    return {"chunk": chunk, "host": host}
+
+
+def check_memory(sweep: Sweep, available: int | None = None) -> None:
+    """Refuse a sweep whose estimated memory exceeds the machine's.
+
+    Args:
+        sweep: the validated sweep.
+        available: bytes (default :func:`physical_memory`; None: no check).
+
+    Raises:
+        ConfigError: naming ``sweep.chunk_size`` when the chunk dominates the
+            estimate, else ``sweep.scenarios``.
+    """
+    available = physical_memory() if available is None else available
+    if available is None:
+        return
+    est = memory_estimate(sweep)
+    if est["chunk"] + est["host"] <= available:
+        return
+    have = f"more than this machine's {_size(available)} of memory"
+    if est["chunk"] > est["host"]:
+        raise ConfigError(
+            sweep.source,
+            "sweep.chunk_size",
+            f"one chunk of {sweep.chunk_size:,} runs (capacity {sweep.capacity:,}) "
+            f"needs about {_size(est['chunk'])}, {have}",
+        )
+    raise ConfigError(
+        sweep.source,
+        "sweep.scenarios",
+        f"{sweep.scenarios:,} scenarios × {len(sweep.points)} point(s) need about "
+        f"{_size(est['host'] + est['chunk'])} for the encounters and their results, "
+        f"{have}",
+    )
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    raise AssertionError  # pragma: no cover
