@@ -29,7 +29,7 @@ from ttavo_jax.config.params import apply_overrides, load_params_file
 from ttavo_jax.config.scenario import load_scenario
 from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.config.tune import load_tune
-from ttavo_jax.core import soft
+from ttavo_jax.core import soft_rollout
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim.build import build
 from ttavo_jax.sim.rollout import windowed
@@ -122,7 +122,7 @@ def args_for(*argv: str):
 # ------------------------------------------------------------------ stand-ins (fast)
 def _fake_value(raw, scenarios):
     n = int(jax.tree.leaves(scenarios)[0].shape[0])
-    info = {k: jnp.full((n,), 0.1, raw.dtype) for k in soft.TERMS}
+    info = {k: jnp.full((n,), 0.1, raw.dtype) for k in soft_rollout.TERMS}
     info["emergency"] = jnp.zeros((n,), raw.dtype)
     return jnp.sum((raw - 0.3) ** 2) + 1.0, info
 

@@ -16,7 +16,7 @@ key optional (docs/files.md lists each key and its check):
   planner variant and extensions under which the tuning runs) and ``planner``;
 * ``[bounds]``: ``key = [low, high]``, optimise that key inside (low, high);
 * ``[temperatures]``: :class:`ttavo_jax.core.soft.Temperatures`;
-* ``[objective]``: :class:`ttavo_jax.core.soft.Objective`.
+* ``[objective]``: :class:`ttavo_jax.core.soft_rollout.Objective`.
 
 Parameters stay valid because the optimiser works on unconstrained raw values θ
 (:class:`Transform`): ``log`` keys are p = p₀·e^θ (relative steps; keys whose start is
@@ -44,7 +44,7 @@ import jax.numpy as jnp
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import parse_sweep
-from ttavo_jax.core import soft
+from ttavo_jax.core import soft, soft_rollout
 from ttavo_jax.core.types import MODELS, STATIC_KEYS, Config, Params
 from ttavo_jax.sim.encounters import EncounterSpec
 
@@ -177,7 +177,7 @@ class TuneConfig:
     file_params: tuple[tuple[str, Any], ...]  # the [params] table as given
     bounds: tuple[tuple[str, tuple[float, float]], ...]
     temperatures: tuple[tuple[str, float], ...]
-    objective: soft.Objective
+    objective: soft_rollout.Objective
     text: str  # the TOML source (tune.toml of the outputs)
 
     @property
@@ -382,9 +382,9 @@ def _temperatures(file: str, raw: Any, defaults: Mapping) -> dict[str, float]:
     return {k: kit.positive(file, f"temperatures.{k}", merged[k]) for k in names}
 
 
-def _objective(file: str, raw: Any, defaults: Mapping) -> soft.Objective:
+def _objective(file: str, raw: Any, defaults: Mapping) -> soft_rollout.Objective:
     raw = kit.table(file, "objective", raw)
-    fields = [f.name for f in dataclasses.fields(soft.Objective)]
+    fields = [f.name for f in dataclasses.fields(soft_rollout.Objective)]
     kit.check_keys(file, "objective.", raw, optional=fields)
     merged = {**defaults, **raw}
     values = {}
@@ -394,7 +394,7 @@ def _objective(file: str, raw: Any, defaults: Mapping) -> soft.Objective:
             op = ">" if k == "penalty_scale" else "≥"
             raise ConfigError(file, f"objective.{k}", f"must be {op} 0, got {x:g}")
         values[k] = x
-    return soft.Objective(**values)
+    return soft_rollout.Objective(**values)
 
 
 def toml_value(value: Any) -> str:

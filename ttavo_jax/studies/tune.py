@@ -1,11 +1,11 @@
 """Gradient-based tuning of the planner's parameters with optax (``ttavo tune``).
 
 The hard planner has no useful gradient, so the tuning differentiates the soft
-relaxation of :mod:`ttavo_jax.core.soft` (``soft.batch_objective``) through closed-loop
-rollouts of randomised encounters (:mod:`ttavo_jax.sim.encounters`), and judges the
-result with the HARD planner on held-out encounters (:mod:`.tune_eval`). The
-configuration is :class:`ttavo_jax.config.tune.TuneConfig`; the output folder's files
-are written by :mod:`.tune_files`.
+relaxation of :mod:`ttavo_jax.core.soft` (``soft_rollout.batch_objective``) through
+closed-loop rollouts of randomised encounters (:mod:`ttavo_jax.sim.encounters`), and
+judges the result with the HARD planner on held-out encounters (:mod:`.tune_eval`).
+The configuration is :class:`ttavo_jax.config.tune.TuneConfig`; the output folder's
+files are written by :mod:`.tune_files`.
 
 Outputs in DIR (docs/files.md), each written atomically (whole or not at all):
 
@@ -40,7 +40,7 @@ import numpy as np
 import optax
 
 from ttavo_jax.config.tune import Transform, TuneConfig, params_from_raw
-from ttavo_jax.core import soft
+from ttavo_jax.core import soft, soft_rollout
 from ttavo_jax.core.types import Config, Params
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters
@@ -103,7 +103,7 @@ def raw_objective(
     scenarios: Any,
     n_steps: int,
     model: str,
-    objective: soft.Objective,
+    objective: soft_rollout.Objective,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Soft objective (mean over ``scenarios``) at raw values θ = ``raw`` (T,).
 
@@ -111,7 +111,7 @@ def raw_objective(
     ``transforms``. Returns (mean J, per-scenario diagnostics, each (B,)).
     """
     params = params_from_raw(base, transforms, raw)
-    return soft.batch_objective(
+    return soft_rollout.batch_objective(
         config, params, temps, scenarios, n_steps, model, objective
     )
 
@@ -201,7 +201,7 @@ def _validate(task: _Task, raw: jax.Array) -> float:
         idx = np.arange(start, min(start + bs, n_val))
         pad = np.concatenate([idx, np.repeat(idx[-1:], bs - len(idx))])
         _, info = raw_objective(*task.args(raw, _take(task.val, pad)))
-        per = np.asarray(sum(info[k] for k in soft.TERMS))[: len(idx)]
+        per = np.asarray(sum(info[k] for k in soft_rollout.TERMS))[: len(idx)]
         total += float(per.sum())
         count += len(idx)
     return total / count
@@ -222,7 +222,7 @@ def train_step(task: _Task, state: TrainState) -> dict[str, Any]:
         value, grad = float(value), np.asarray(grad)
         row["objective"] = value
         row["grad_norm"] = float(np.linalg.norm(grad))
-        for k in soft.TERMS:
+        for k in soft_rollout.TERMS:
             row[k] = float(np.mean(info[k]))
         row["expected_emergency_steps"] = float(np.mean(info["emergency"]))
     validation = None

@@ -32,7 +32,7 @@ import numpy as np
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.tune import TuneConfig, parse_tune, toml_value
-from ttavo_jax.core import soft
+from ttavo_jax.core import soft_rollout
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.studies.tune_eval import evaluation_table
 
@@ -128,7 +128,7 @@ def _log_columns(cfg: TuneConfig) -> list[str]:
         "validation",
         "grad_norm",
         "skipped",
-        *soft.TERMS,
+        *soft_rollout.TERMS,
         "expected_emergency_steps",
         *cfg.tune,
         "wall_s",
