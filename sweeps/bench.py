@@ -1,7 +1,8 @@
-"""Throughput benchmark (issue 5): ``python sweeps/bench.py [--json] [--profile] …``."""
+"""Throughput benchmark: ``python sweeps/bench.py [--json] [--profile] …`` is
+``ttavo bench …`` (docs/results/performance.md)."""
 
 import sys
 
-from ttavo_jax.bench import cli_main
+from ttavo_jax.cli import main
 
-sys.exit(cli_main(sys.argv[1:]))
+sys.exit(main(["bench", *sys.argv[1:]]))

@@ -5,7 +5,7 @@ The optimised path is ``rollout_batch`` with the heading window sized by
 the evasive scenarios are gathered over several rounds. The reference path is
 ``plan_step`` with ``Config()`` (the full 150-heading fan and the full candidate
 grid), called on the observation recorded at each step, with the planner memory
-rebuilt from the previous recorded step (SPEC §7 index rule). Both in float64.
+rebuilt from the previous recorded step (index rule of docs/files.md). Both in float64.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ttavo_jax.bench import encounter_batch, planner_inputs
 from ttavo_jax.core.geometry import wrap
 from ttavo_jax.core.planner import plan_step, window_size
-from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.core.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL, Config
+from ttavo_jax.sim.rollout import rollout_batch, windowed
+from ttavo_jax.studies.bench_inputs import encounter_batch, planner_inputs
 
 N_SCENARIOS = 16
 N_STEPS = 300

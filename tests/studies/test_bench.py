@@ -1,5 +1,6 @@
-"""Benchmark (``ttavo bench``): the NumPy reference is the same closed loop, the JSON
-record has the documented schema, and the flop counter counts what it should.
+"""Benchmark (``ttavo bench``): the workload is fixed, the recorded planner states
+rebuild the planner's memory, the JSON record has the documented schema with the
+provenance, the operation counter counts what it should, and nothing fails silently.
 
 Timings themselves are not tested (STYLE: benchmarks are scripts, not timed tests).
 """
@@ -7,63 +8,34 @@ Timings themselves are not tested (STYLE: benchmarks are scripts, not timed test
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from bench_cases import benchmark_and_paper, jax_trajectory
 
-from ttavo_jax import bench
-from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.core.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL
+from ttavo_jax.cli import main
+from ttavo_jax.studies import bench, bench_inputs, profile, roofline
 
-N_STEPS = 300
+ROOT = Path(__file__).resolve().parents[2]
+PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "device"}
 
 
 @pytest.fixture(scope="module")
 def closed_loops():
-    """Encounter 0 of the benchmark and the literal paper scenario, float64, 30 s."""
-    with jax.enable_x64(True):
-        config, params, scenario = bench.encounter_batch(1, jnp.float64)
-        paper = bench.paper_simulation(jnp.float64)
-        params, scenario = jax.tree.map(
-            lambda x, y: jnp.concatenate([x, jnp.asarray(y)[None]]),
-            (params, scenario),
-            (paper.params, paper.scenario),
-        )
-        config = windowed(config, params)
-        traj, _ = rollout_batch(config, params, scenario, N_STEPS, record=True)
-        traj = jax.tree.map(np.asarray, traj)
-        params_np = jax.tree.map(np.asarray, params)
-        scenario_np = jax.tree.map(np.asarray, scenario)
-        refs = [
-            bench.numpy_rollout(config, params_np, scenario_np, N_STEPS, i)
-            for i in range(2)
-        ]
-    return traj, refs, params, scenario
-
-
-def test_numpy_reference_takes_the_same_decisions(closed_loops):
-    traj, refs, _, _ = closed_loops
-    for i, ref in enumerate(refs):
-        np.testing.assert_array_equal(ref["mode"], traj.mode[i])
-        np.testing.assert_array_equal(ref["release"], traj.release[i])
-        np.testing.assert_allclose(ref["v_cmd"], traj.v_cmd[i], atol=1e-5, rtol=0)
-        np.testing.assert_allclose(ref["psi_cmd"], traj.psi_cmd[i], atol=1e-5)
-        np.testing.assert_allclose(ref["L_tet"], traj.L_tet[i], atol=1e-6)
-        np.testing.assert_allclose(ref["r_disc"], traj.r_disc[i], rtol=1e-6)
-        np.testing.assert_allclose(ref["d_bd"], traj.d_bd[i], atol=1e-6)
-        np.testing.assert_allclose(ref["m_tet"], traj.m_tet[i], atol=1e-6)
-        np.testing.assert_allclose(ref["p_usv"], traj.p_usv[i], atol=1e-6)
-    # the benchmark encounter exercises all three modes within the 300 steps
-    for mode in (MODE_NOMINAL, MODE_EVASIVE, MODE_EMERGENCY):
-        assert np.any(traj.mode[0] == mode)
+    case = benchmark_and_paper()
+    return jax_trajectory(case), case.params, case.scenario
 
 
 def test_planner_inputs_rebuild_the_recorded_memory(closed_loops):
-    traj, _, params, scenario = closed_loops
+    traj, params, scenario = closed_loops
     with jax.enable_x64(True):
-        obs, memory = bench.planner_inputs(traj, scenario, params)
+        obs, memory = bench_inputs.planner_inputs(traj, scenario, params)
     np.testing.assert_allclose(memory.tether_length[:, 0], 22.5)
     np.testing.assert_array_equal(memory.tether_length[:, 1:], traj.L_tet[:, :-1])
     np.testing.assert_array_equal(memory.heading_cmd[:, 1:], traj.psi_cmd[:, :-1])
@@ -73,12 +45,25 @@ def test_planner_inputs_rebuild_the_recorded_memory(closed_loops):
 
 def test_encounters_are_fixed_and_prefix_stable():
     with jax.enable_x64(True):
-        _, _, a = bench.encounter_batch(3, jnp.float64, seed=5)
-        _, _, b = bench.encounter_batch(5, jnp.float64, seed=5)
-        _, _, c = bench.encounter_batch(3, jnp.float64, seed=6)
+        _, _, a = bench_inputs.encounter_batch(3, jnp.float64, seed=5)
+        _, _, b = bench_inputs.encounter_batch(5, jnp.float64, seed=5)
+        _, _, c = bench_inputs.encounter_batch(3, jnp.float64, seed=6)
     np.testing.assert_array_equal(a.obstacles.position, b.obstacles.position[:3])
     assert not np.allclose(a.obstacles.position, c.obstacles.position)
     assert a.obstacles.position.shape == (3, 3, 3)
+
+
+def test_planner_step_on_recorded_states_takes_the_baseline_decisions():
+    """The planner-step timing runs on the NumPy baseline's states: in float64 the
+    batched step decides as the baseline did at every state."""
+    with jax.enable_x64(True):
+        states, modes, reference = bench_inputs.recorded_states(2, 200, jnp.float64)
+        out = bench.planner_step(
+            states.config, states.params, states.obs, states.memory, states.dt, 16
+        )
+    np.testing.assert_array_equal(np.asarray(out[2]), modes.reshape(-1))
+    assert states.size == 400 and reference["scenarios"] == 2
+    assert 0 < reference["grid_fraction"] < 1
 
 
 def test_count_ops_multiplies_loops():
@@ -86,7 +71,7 @@ def test_count_ops_multiplies_loops():
         y = jax.lax.fori_loop(0, 5, lambda i, u: u * u + 1.0, x)  # 2 ops × 5
         return jnp.sqrt(y) / 2.0 + jnp.sin(y).sum()
 
-    counts = bench.count_ops(jax.make_jaxpr(f)(jnp.ones(4)))
+    counts = roofline.count_ops(jax.make_jaxpr(f)(jnp.ones(4)))
     # 4 elements: the scan 5 × (mul, add per element + the counter's add), + the add
     assert counts["arith"] == 5 * (2 * 4 + 1) + 4
     assert counts["sqrt"] == 4
@@ -95,13 +80,37 @@ def test_count_ops_multiplies_loops():
     assert counts["reduce"] == 4
 
 
+def test_xla_cost_analysis_failure_is_a_warning():
+    def broken(x):
+        raise RuntimeError("no lowering")
+
+    with pytest.warns(RuntimeWarning, match="cost analysis of 'broken' failed"):
+        assert roofline.xla_flops("broken", broken, jnp.ones(3)) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert roofline.xla_flops("ok", lambda x: x * x + 1.0, jnp.ones(3)) > 0
+
+
+def test_unknown_cpu_clock_is_a_warning(monkeypatch):
+    def no_cpuinfo(*args, **kwargs):
+        raise OSError("no /proc")
+
+    monkeypatch.setattr(roofline, "open", no_cpuinfo, raising=False)
+    with pytest.warns(RuntimeWarning, match="no CPU clock"):
+        assert roofline.cpu_ghz() == roofline.FALLBACK_GHZ
+
+
+@pytest.mark.slow
 def test_cli_json_schema(capsys):
-    code = bench.cli_main(["--json", "--batches", "1,4", "--steps", "20"])
+    code = main(["bench", "--json", "--batches", "1,4", "--steps", "20"])
     assert code == 0
     record = json.loads(capsys.readouterr().out)
     assert record["dtype"] == "float32"
     assert record["cpu_count"] >= 1
-    assert isinstance(record["jax_version"], str) and record["device"]
+    assert PROVENANCE_KEYS <= set(record["provenance"])
+    prov = record["provenance"]
+    assert isinstance(prov["jax"], str) and prov["device"]
+    assert "device" not in record and "jax_version" not in record  # one mechanism
     assert record["numpy_reference_steps_per_s"] > 0
     rows = record["results"]
     assert {(r["what"], r["batch"]) for r in rows} == {
@@ -117,3 +126,64 @@ def test_cli_json_schema(capsys):
         if r["what"] == "rollout":
             assert r["window_overflow_steps"] == 0
             assert r["steps"] == 20
+    text = bench.format_report(record)
+    assert "planner-step" in text and prov["device"] in text
+
+
+def test_cli_checks_save_json_before_running(tmp_path, capsys, monkeypatch):
+    def never(*args, **kwargs):
+        raise AssertionError("the benchmark ran")
+
+    monkeypatch.setattr(bench, "run_benchmark", never)
+    target = tmp_path / "missing" / "bench.json"
+    assert main(["bench", "--save-json", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.startswith("error: ") and "--save-json" in err and "does not exist" in err
+    )
+    assert err.count("\n") == 1 and not target.parent.exists()
+
+
+@pytest.mark.parametrize(
+    "argv", [["--batches", "0"], ["--batches", "1,x"], ["--steps", "0"]]
+)
+def test_cli_bad_options_are_one_line(argv, capsys):
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: command line: ") and err.count("\n") == 1
+
+
+def test_sweeps_wrapper_is_the_command():
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "sweeps" / "bench.py"), "--help"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "ttavo bench" in proc.stdout and "--profile" in proc.stdout
+
+
+@pytest.mark.slow
+def test_profile_record(tmp_path, capsys, monkeypatch):
+    with jax.enable_x64(False):
+        record = profile.run_profile(8, 30, None, jnp.float32, numpy_scenarios=2)
+    names = [r["part"] for r in record["parts"]]
+    assert names[0] == "observe" and names[-1] == "whole step (one jit)"
+    assert "evade (compacted)" in names and "evade/one round: candidate VO" in names
+    for name, counts in record["flops_per_call"].items():
+        assert counts["arith"] > 0, name
+        assert counts["xla_flops"] is not None, name
+    assert record["capacity"] == 8 and record["roofline"]["bound_steps_per_s"] > 0
+    assert PROVENANCE_KEYS <= set(record["provenance"])
+    text = profile.format_profile(record)
+    assert "roofline" in text and "whole step (one jit)" in text
+    # the command prints the profile and saves the record (not run a second time)
+    calls = []
+    monkeypatch.setattr(profile, "run_profile", lambda *a: calls.append(a) or record)
+    out = tmp_path / "profile.json"
+    argv = ["bench", "--profile", "--profile-batch", "4", "--save-json", str(out)]
+    assert main(argv) == 0
+    assert calls[0][0] == 4 and json.loads(out.read_text())["batch"] == 8
+    assert capsys.readouterr().out.startswith("ttavo bench --profile")
