@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,7 +23,7 @@ from ttavo_jax.config.sweep import load_sweep, memory_estimate
 from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.core.types import PARAM_KEYS
 from ttavo_jax.studies import chunks as store
-from ttavo_jax.studies import sweep
+from ttavo_jax.studies import sweep, sweep_outputs
 from ttavo_jax.studies.sweep_table import results_columns
 
 PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "xla_flags",
@@ -30,6 +31,7 @@ PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "xla_fla
 
 
 # ------------------------------------------------------------------ execution semantics
+@pytest.mark.slow
 def test_one_compilation_per_static_combination(tmp_path):
     path = tiny(
         tmp_path,
@@ -149,11 +151,18 @@ def test_existing_output_and_config_hash_refusal(tmp_path, capsys, monkeypatch):
     assert f"differs in: ttavo_jax {stored['sweep']['ttavo_jax']} → 99.0.0" in err
 
 
-def test_provenance_and_summary(tmp_path):
-    path = tiny(tmp_path, "[grid]\nplanner = ['tta-vo', 'basic-vo']\n", scenarios=3)
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """Two points (two static groups) × 3 scenarios in chunks of 2, run in-process."""
+    folder = tmp_path_factory.mktemp("tiny")
+    path = tiny(folder, "[grid]\nplanner = ['tta-vo', 'basic-vo']\n", scenarios=3)
     sw = load_sweep(path)
-    result = sweep.run_sweep(sw, out, progress=False)
+    result = sweep.run_sweep(sw, folder / "out", progress=False)
+    return sw, folder / "out", result
+
+
+def test_provenance_and_summary(tiny_run):
+    sw, out, result = tiny_run
     manifest = json.loads((out / "sweep.json").read_text())
     (session,) = json.loads((out / "timing.json").read_text())["sessions"]
     summary = json.loads((out / "summary.json").read_text())
@@ -177,10 +186,8 @@ def test_provenance_and_summary(tmp_path):
         assert set(p["failures"]) >= {"domain", "tether", "both", "unsafe"}
 
 
-def test_extra_per_encounter_columns(tmp_path):
-    path = tiny(tmp_path, "[grid]\nplanner = ['tta-vo', 'basic-vo']\n", scenarios=3)
-    sw = load_sweep(path)
-    result = sweep.run_sweep(sw, tmp_path / "out", progress=False, write_outputs=False)
+def test_extra_per_encounter_columns(tiny_run, tmp_path):
+    _, _, result = tiny_run
     header, rows = results_columns(result)
     extra = {"avoidability": np.array([1.0, 0.0, np.nan]),
              "reference_d_bd_min": np.arange(6.0).reshape(2, 3)}  # fmt: skip
@@ -189,18 +196,18 @@ def test_extra_per_encounter_columns(tmp_path):
     assert [r[:-2] for r in rows2] == rows
     assert [r[-2:] for r in rows2] == [["1", "0"], ["0", "1"], ["", "2"],
                                        ["1", "3"], ["0", "4"], ["", "5"]]  # fmt: skip
-    sweep.write_results(result, tmp_path / "out", extra=extra)
-    with np.load(tmp_path / "out" / "results.npz") as f:
+    sweep_outputs.write_results(result, tmp_path, extra=extra)
+    with np.load(tmp_path / "results.npz") as f:
         assert f["extra_reference_d_bd_min"].shape == (2, 3)
     with pytest.raises(ValueError, match="avoidability"):
         results_columns(result, {"avoidability": np.zeros(4)})
 
 
-def test_corrupt_chunks_are_named_and_recomputed(tmp_path, capsys):
-    path = tiny(tmp_path, "[grid]\nplanner = 'basic-vo'\n", scenarios=4, chunk=2)
-    sw = load_sweep(path)
+def test_corrupt_chunks_are_named_and_recomputed(tiny_run, tmp_path, capsys):
+    sw, done, _ = tiny_run
     out = tmp_path / "out"
-    sweep.run_sweep(sw, out, progress=False)
+    shutil.copytree(done, out)
+    (out / "timing.json").unlink()
     reference = (out / "results.csv").read_bytes()
     first, second = (out / "chunks" / f"chunk-00-0000{c}.npz" for c in (0, 1))
     valid = first.read_bytes()
@@ -211,9 +218,8 @@ def test_corrupt_chunks_are_named_and_recomputed(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"warning: unreadable chunk file, computing it again ({first}" in err
     assert f"warning: chunk file {second} holds other runs than planned" in err
-    assert (
-        result.timing["runs_stored"] == 0 and result.timing["groups"][0]["chunks"] == 2
-    )
+    assert result.timing["runs_stored"] == 3  # group 1's two chunks
+    assert result.timing["groups"][0]["chunks"] == 2
     assert (out / "results.csv").read_bytes() == reference
 
 

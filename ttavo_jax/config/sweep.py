@@ -4,8 +4,7 @@ A sweep file (TOML; docs/files.md lists every key, ``sweeps/*.toml`` are example
 names a scenario count, a seed, the run length, the encounter generator's settings
 (:mod:`ttavo_jax.config.generator`) and a parameter grid: one or more ``[[grid]]``
 tables, each a Cartesian product over docs/method.md §4 keys (traced or static),
-``planner`` and ``model``. The sweep's points are the concatenation of those products;
-a point that appears in several grids with the same label runs once. Without a file,
+``planner`` and ``model`` (:mod:`ttavo_jax.config.grid`). Without a file,
 ``ttavo sweep`` runs the built-in default (package data ``config/defaults/sweep.toml``,
 also reachable as ``builtin:default``).
 
@@ -19,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import itertools
 import json
 import os
 from collections.abc import Mapping
@@ -29,18 +27,10 @@ from typing import Any
 
 from ttavo_jax.config import kit
 from ttavo_jax.config.generator import parse_generator
+from ttavo_jax.config.grid import SETTING_KEYS, Point, base_point, grid_points
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.params import check_param, check_params, load_params_file
-from ttavo_jax.core.types import (
-    MODELS,
-    PARAM_KEYS,
-    PLANNERS,
-    STATIC_KEYS,
-    Config,
-    Params,
-)
+from ttavo_jax.core.types import MODELS, PARAM_KEYS, Config
 from ttavo_jax.sim.encounters import EncounterSpec
-from ttavo_jax.sim.spec import PARAM_DEFAULTS, STATIC_DEFAULTS
 
 FORMAT_VERSION = 1
 DTYPES = ("float32", "float64")
@@ -49,17 +39,6 @@ DEFAULT_SOURCE = "<default sweep>"
 # Counts index int32 arrays (point, scenario and chunk indices): bounded by int32.
 MAX_COUNT = 2**31 - 1
 
-# Column order of the point settings (planner and model first, then §4).
-SETTING_KEYS = ("planner", "model") + STATIC_KEYS
-
-# Short names of the docs/method.md §3 extensions in automatic point labels.
-EXTENSION_NAMES = {
-    ("risk_screening", "domain"): "domain-risk",
-    ("emergency", "max-clearance"): "max-clearance",
-    ("tether_constraint", "soft"): "soft-tether",
-    ("recovery_guard", True): "recovery-guard",
-}
-
 TOP_KEYS = ("sweep", "generator", "params", "grid")
 SWEEP_REQUIRED = ("scenarios", "duration", "dt")
 SWEEP_OPTIONAL = ("name", "seed", "chunk_size", "capacity", "dtype", "model")
@@ -67,54 +46,6 @@ SWEEP_OPTIONAL = ("name", "seed", "chunk_size", "capacity", "dtype", "model")
 
 # --------------------------------------------------------------------------------------
 # The resolved sweep.
-
-
-@dataclasses.dataclass(frozen=True)
-class Point:
-    """One parameter point: static settings and traced values, fully resolved.
-
-    Attributes:
-        label: name in tables and figures (unique within a sweep).
-        settings: (key, value) for ``planner``, ``model`` and every static §4 key.
-        traced: (key, value) for every traced §4 key (:data:`PARAM_KEYS`).
-    """
-
-    label: str
-    settings: tuple[tuple[str, Any], ...]
-    traced: tuple[tuple[str, float], ...]
-
-    @property
-    def setting(self) -> dict[str, Any]:
-        return dict(self.settings)
-
-    @property
-    def values(self) -> dict[str, float]:
-        return dict(self.traced)
-
-    def config(self) -> Config:
-        s = self.setting
-        return Config().replace(planner=s["planner"], **{k: s[k] for k in STATIC_KEYS})
-
-    @property
-    def model(self) -> str:
-        return self.setting["model"]
-
-    @property
-    def group(self) -> tuple[Config, str]:
-        """The static combination: one compilation each."""
-        return self.config(), self.model
-
-    def params(self, dtype: Any) -> Params:
-        return Params.create(dtype, **self.values)
-
-    def file_params(self) -> dict[str, Any]:
-        """The scenario file's ``[params]``: every key that differs from §4."""
-        s = self.setting
-        out: dict[str, Any] = {
-            k: s[k] for k in STATIC_KEYS if s[k] != STATIC_DEFAULTS[k]
-        }
-        out.update({k: v for k, v in self.traced if v != PARAM_DEFAULTS[k]})
-        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,8 +168,8 @@ def parse_sweep(
     generator = parse_generator(
         ctx, kit.table(ctx, "generator", data.get("generator", {}))
     )
-    base, sources = _base_point(ctx, data, run.pop("model"), params_file)
-    points = _grid_points(ctx, data, base, sources, generator)
+    base, sources = base_point(ctx, data, run.pop("model"), params_file)
+    points = grid_points(ctx, data, base, sources, generator)
     _check_run_count(ctx, len(points), run["scenarios"])
     swept = tuple(
         k
@@ -292,187 +223,6 @@ def _check_run_count(ctx: str, n_points: int, n_scenarios: int) -> None:
             f"{n_points} point(s) × {n_scenarios:,} scenarios is {runs:,} runs, more "
             f"than the limit of {MAX_COUNT:,}",
         )
-
-
-def setting_value(ctx: str, key: str, name: str, value: Any) -> Any:
-    """Validate one grid / params value (a §4 key, ``planner`` or ``model``);
-    ``key`` is the full key path for messages."""
-    if name == "planner":
-        return kit.choice(ctx, key, value, PLANNERS)
-    if name == "model":
-        return kit.choice(ctx, key, value, MODELS)
-    if name not in PARAM_KEYS and name not in STATIC_KEYS:
-        raise ConfigError(ctx, key, "unknown key (not a docs/method.md §4 parameter)")
-    try:
-        return check_param(ctx, name, value, prefix="")
-    except ConfigError as err:
-        raise ConfigError(ctx, key, err.message) from None
-
-
-def _base_point(ctx: str, data: Mapping[str, Any], model: str, params_file):
-    """Base point (§4 defaults < ``[params]`` < ``--params``) and each key's file."""
-    base: dict[str, Any] = {
-        "planner": "tta-vo",
-        "model": model,
-        **STATIC_DEFAULTS,
-        **PARAM_DEFAULTS,
-    }
-    sources: dict[str, str] = {"": ctx}
-    params = kit.table(ctx, "params", data.get("params", {}))
-    for key, value in params.items():
-        base[key] = setting_value(ctx, f"params.{key}", key, value)
-        sources[key] = ctx
-    if params_file is not None:
-        for key, value in load_params_file(params_file).items():
-            base[key] = value
-            sources[key] = str(params_file)
-    return base, sources
-
-
-def _grid_tables(ctx: str, data: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The ``[[grid]]`` tables (a single ``[grid]`` is one); none: the base point."""
-    if "grid" not in data:
-        return [{}]
-    raw = data["grid"]
-    if isinstance(raw, dict):
-        if not raw:
-            raise ConfigError(ctx, "grid", _EMPTY_GRID)
-        return [raw]
-    if not isinstance(raw, list) or not all(isinstance(g, dict) for g in raw):
-        raise ConfigError(
-            ctx, "grid", "must be a table or an array of tables ([[grid]])"
-        )
-    for g, table in enumerate(raw):
-        if not table:
-            raise ConfigError(
-                ctx, f"grid[{g}]" if len(raw) > 1 else "grid", _EMPTY_GRID
-            )
-    return raw or [{}]
-
-
-_EMPTY_GRID = (
-    "empty grid table: name at least one key, or give it a label to run the base "
-    "point (a sweep without [[grid]] runs the base point)"
-)
-
-
-def _grid_axes(ctx: str, prefix: str, table: Mapping[str, Any]):
-    """A grid table's (key, checked values) axes, in file order."""
-    axes: list[tuple[str, list[Any]]] = []
-    for key, raw in table.items():
-        if key == "label":
-            continue
-        values = raw if isinstance(raw, list) else [raw]
-        if not values:
-            raise ConfigError(ctx, f"{prefix}{key}", "must list at least one value")
-        checked = []
-        for j, v in enumerate(values):
-            sub = f"{prefix}{key}[{j}]" if isinstance(raw, list) else f"{prefix}{key}"
-            checked.append(setting_value(ctx, sub, key, v))
-        axes.append((key, checked))
-    return axes
-
-
-def _grid_points(ctx, data, base, sources, generator: EncounterSpec) -> list[Point]:
-    """Every grid table's product, resolved over the base point; a point equal to an
-    earlier one with the same label runs once; equal labels otherwise are an error."""
-    tables = _grid_tables(ctx, data)
-    points: list[Point] = []
-    where: list[str] = []  # the grid table of each point (messages)
-    for g, table in enumerate(tables):
-        prefix = f"grid[{g}]." if len(tables) > 1 else "grid."
-        label = table.get("label")
-        if label is not None and (not isinstance(label, str) or not label):
-            raise ConfigError(ctx, f"{prefix}label", "must be a non-empty string")
-        axes = _grid_axes(ctx, prefix, table)
-        grid_keys = {k for k, _ in axes}
-        combos = list(itertools.product(*(v for _, v in axes)))
-        for combo in combos:
-            resolved = {**base, **dict(zip([k for k, _ in axes], combo, strict=True))}
-            _cross_check(ctx, prefix, resolved, sources, grid_keys, generator)
-            point = Point(
-                _point_label(label, resolved, base, axes, len(combos)),
-                tuple((k, resolved[k]) for k in SETTING_KEYS),
-                tuple((k, float(resolved[k])) for k in PARAM_KEYS),
-            )
-            if point in points:  # the same point, the same label: run once
-                continue
-            _check_unique(ctx, prefix, label, point, points, where)
-            points.append(point)
-            where.append(prefix.rstrip("."))
-    return points
-
-
-def _check_unique(ctx, prefix, label, point: Point, points, where) -> None:
-    key = f"{prefix}label" if label is not None else prefix.rstrip(".")
-    for j, other in enumerate(points):
-        if other.label == point.label:
-            raise ConfigError(
-                ctx,
-                key,
-                f"point label {point.label!r} is also point {j}'s ({where[j]}): "
-                "labels must be unique (give the points distinct labels)",
-            )
-        if (other.settings, other.traced) == (point.settings, point.traced):
-            raise ConfigError(
-                ctx,
-                key,
-                f"point {point.label!r} has the same settings as point {j} "
-                f"{other.label!r} ({where[j]}): each point runs once, under one label",
-            )
-
-
-def _cross_check(ctx, prefix, resolved, sources, grid_keys, generator) -> None:
-    """Cross-parameter checks (speed range, L0 vs the deepest HROV…) of one point."""
-    try:
-        check_params(
-            resolved,
-            {**sources, **{k: ctx for k in grid_keys}},
-            (0.0, 0.0, -generator.hrov_depth[1]),
-            (0.0, 0.0, 0.0),
-            prefix="",
-        )
-    except ConfigError as err:
-        key = err.key
-        if key in grid_keys:
-            key = prefix + key
-        elif sources.get(key) == ctx:
-            key = "params." + key
-        raise ConfigError(err.file, key, err.message) from None
-
-
-def format_value(value: Any) -> str:
-    """A setting's text in labels and tables (``true``, ``0.5``, ``tta-vo``)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
-
-
-def _auto_label(settings: Mapping[str, Any], base: Mapping[str, Any]) -> str:
-    """``planner`` plus what differs from the sweep's base point."""
-    parts = [str(settings["planner"])]
-    for key in SETTING_KEYS[1:] + PARAM_KEYS:
-        value = settings[key]
-        if value != base[key]:
-            parts.append(
-                EXTENSION_NAMES.get((key, value), f"{key}={format_value(value)}")
-            )
-    return "+".join(parts)
-
-
-def _point_label(label, resolved, base, axes, n_combos: int) -> str:
-    if label is None:
-        return _auto_label(resolved, base)
-    if n_combos == 1:
-        return label
-    varying = [k for k, v in axes if len(v) > 1]
-    return (
-        f"{label}("
-        + ",".join(f"{k}={format_value(resolved[k])}" for k in varying)
-        + ")"
-    )
 
 
 # --------------------------------------------------------------------------------------

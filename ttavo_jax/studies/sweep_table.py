@@ -1,7 +1,7 @@
 """A sweep's results as a table: one row per (point, scenario) run (``results.csv``).
 
 Columns (docs/files.md): ``point``, ``label``, the point's settings
-(:data:`~ttavo_jax.config.sweep.SETTING_KEYS`), the generated scenario's parameters,
+(:data:`~ttavo_jax.config.grid.SETTING_KEYS`), the generated scenario's parameters,
 the run metrics (:data:`METRIC_COLUMNS`), d_bd,min per vessel slot, the critical
 vessel and the failure mode, the traced parameters (prefixed ``param_``), and then any
 extra per-encounter columns another study adds (:func:`results_columns`'s ``extra``).
@@ -14,7 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ttavo_jax.config.sweep import SETTING_KEYS, Sweep, format_value
+from ttavo_jax.config.grid import SETTING_KEYS, format_value
+from ttavo_jax.config.sweep import Sweep
 from ttavo_jax.core.types import PARAM_KEYS
 from ttavo_jax.io.results import format_cell
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
