@@ -41,7 +41,9 @@ MAX_COUNT = 2**31 - 1
 
 TOP_KEYS = ("sweep", "generator", "params", "grid")
 SWEEP_REQUIRED = ("scenarios", "duration", "dt")
-SWEEP_OPTIONAL = ("name", "seed", "chunk_size", "capacity", "dtype", "model")
+SWEEP_OPTIONAL = (
+    "name", "seed", "chunk_size", "capacity", "dtype", "model", "avoidability"
+)
 
 
 # --------------------------------------------------------------------------------------
@@ -65,6 +67,9 @@ class Sweep:
         generator: encounter generator settings.
         points: the parameter points P, in grid order.
         swept: keys that take more than one value over the points.
+        avoidability: classify every encounter (docs/avoidability.md, "In sweeps").
+        exclude_unavoidable: ``[generator] exclude_unavoidable``: redraw the
+            encounters proven unavoidable (deterministic per scenario key).
     """
 
     name: str
@@ -79,6 +84,8 @@ class Sweep:
     generator: EncounterSpec
     points: tuple[Point, ...]
     swept: tuple[str, ...]
+    avoidability: bool = False
+    exclude_unavoidable: bool = False
 
     @property
     def n_steps(self) -> int:
@@ -100,7 +107,8 @@ class Sweep:
             "chunk_size": self.chunk_size,
             "capacity": self.capacity,
             "dtype": self.dtype,
-            "generator": dataclasses.asdict(self.generator),
+            "generator": dataclasses.asdict(self.generator)
+            | ({"exclude_unavoidable": True} if self.exclude_unavoidable else {}),
             "points": [
                 {"label": p.label, "settings": p.setting, "traced": p.values}
                 for p in self.points
@@ -165,9 +173,11 @@ def parse_sweep(
     ctx = str(file)
     kit.check_keys(ctx, "", data, ("sweep",), TOP_KEYS[1:])
     run = _parse_run(ctx, kit.table(ctx, "sweep", data["sweep"]))
-    generator = parse_generator(
-        ctx, kit.table(ctx, "generator", data.get("generator", {}))
+    gen_table = dict(kit.table(ctx, "generator", data.get("generator", {})))
+    exclude = kit.boolean(
+        ctx, "generator.exclude_unavoidable", gen_table.pop("exclude_unavoidable", False)
     )
+    generator = parse_generator(ctx, gen_table)
     base, sources = base_point(ctx, data, run.pop("model"), params_file)
     points = grid_points(ctx, data, base, sources, generator)
     _check_run_count(ctx, len(points), run["scenarios"])
@@ -177,7 +187,8 @@ def parse_sweep(
         if len({(p.setting | p.values)[k] for p in points}) > 1
     )
     return Sweep(
-        source=ctx, generator=generator, points=tuple(points), swept=swept, **run
+        source=ctx, generator=generator, points=tuple(points), swept=swept,
+        exclude_unavoidable=exclude, **run,
     )
 
 
@@ -211,6 +222,9 @@ def _parse_run(ctx: str, sw: Mapping[str, Any]) -> dict[str, Any]:
         "capacity": min(capacity, chunk_size),
         "dtype": kit.choice(ctx, "sweep.dtype", sw.get("dtype", "float32"), DTYPES),
         "model": kit.choice(ctx, "sweep.model", sw.get("model", "kinematic"), MODELS),
+        "avoidability": kit.boolean(
+            ctx, "sweep.avoidability", sw.get("avoidability", False)
+        ),
     }
 
 

@@ -441,22 +441,35 @@ def generate_batch(
     duration: float,
     dt: float,
     dtype: Any = None,
+    attempts: Any = None,
 ) -> tuple[Scenario, EncounterInfo]:
     """Scenarios ``indices`` of a sweep with ``seed`` (vmapped over keys).
+
+    ``attempts`` (B,) redraws scenario i from ``fold_in(key_i, attempt)`` where the
+    attempt is > 0 (a generator that skips some encounters; 0 or None: ``key_i``).
 
     Returns host (numpy) pytrees with a leading batch axis.
     """
     dtype = jnp.dtype(dtype or jnp.result_type(float))
     indices = jnp.asarray(np.asarray(indices, np.uint32))
+    if attempts is None:
+        attempts = np.zeros(indices.shape, np.uint32)
+    attempts = jnp.asarray(np.asarray(attempts, np.uint32))
     seed = jnp.asarray(np.uint32(seed))
     duration, dt = jnp.asarray(duration, dtype), jnp.asarray(dt, dtype)
-    out = _generate_batch(spec, seed, indices, duration, dt, dtype)
+    out = _generate_batch(spec, seed, indices, attempts, duration, dt, dtype)
     return jax.device_get(out)
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "dtype"))
-def _generate_batch(spec, seed, indices, duration, dt, dtype):
-    keys = jax.vmap(lambda i: scenario_key(seed, i))(indices)
+def _generate_batch(spec, seed, indices, attempts, duration, dt, dtype):
+    def key_of(i, a):
+        k0 = scenario_key(seed, i)
+        k1 = jax.random.fold_in(k0, a)
+        data = jnp.where(a > 0, jax.random.key_data(k1), jax.random.key_data(k0))
+        return jax.random.wrap_key_data(data)
+
+    keys = jax.vmap(key_of)(indices, attempts)
     return jax.vmap(lambda key: generate(spec, key, duration, dt, dtype))(keys)
 
 

@@ -47,6 +47,7 @@ from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters, sharding
 from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.studies import chunks as store
+from ttavo_jax.studies import report
 from ttavo_jax.studies.sweep_outputs import write_results
 
 # Traces of the chunk function per static combination, and its compilations per
@@ -81,9 +82,15 @@ def x64(sweep: Sweep):
 
 def generate_scenarios(sweep: Sweep, indices: Any = None):
     """Host pytrees (Scenario, EncounterInfo) of the sweep's scenarios ``indices``
-    (default all), in the sweep's dtype."""
+    (default all), in the sweep's dtype; with ``exclude_unavoidable`` the encounters
+    proven unavoidable are redrawn (:func:`sweep_avoid.generate_avoidable`)."""
     if indices is None:
         indices = np.arange(sweep.scenarios)
+    if sweep.exclude_unavoidable:
+        from ttavo_jax.studies.sweep_avoid import generate_avoidable
+
+        with x64(sweep):
+            return generate_avoidable(sweep, indices)[:2]
     with x64(sweep):
         return encounters.generate_batch(
             sweep.generator, sweep.seed, indices, sweep.duration, sweep.dt, sweep.dtype
@@ -330,8 +337,27 @@ def run_sweep(
     with x64(sweep):
         result = _execute(sweep, out, resume, progress, mesh_devices, prov)
     if result is not None and write_outputs:
-        write_results(result, out)
+        if sweep.avoidability:
+            _write_with_avoidability(result, out, progress)
+        else:
+            write_results(result, out)
     return result
+
+
+def _write_with_avoidability(result: SweepResult, out: Path, progress: bool) -> None:
+    """Classify the encounters (docs/avoidability.md) and write every output with the
+    avoidability columns, report section, figure and summary."""
+    from ttavo_jax.studies import sweep_avoid
+    from ttavo_jax.studies.sweep_table import report_inputs
+
+    columns, record = sweep_avoid.sweep_avoidability(result, out, progress)
+    result.timing["avoidability_s"] = round(record["seconds"], 3)
+    inputs = report_inputs(result, columns)
+    write_results(
+        result, out, columns, sweep_avoid.sections(record),
+        [*report.FIGURES, sweep_avoid.failure_figures(result)],
+        {"avoidability": sweep_avoid.avoidability_summary(inputs, record)},
+    )
 
 
 def _execute(sweep, out: Path, resume: bool, progress: bool, devices, prov):

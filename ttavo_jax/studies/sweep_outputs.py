@@ -66,6 +66,7 @@ def write_results(
     extra: Mapping[str, np.ndarray] | None = None,
     sections: Sequence[report.Section] = report.SECTIONS,
     figures: Sequence[report.FigureMaker] = report.FIGURES,
+    summary_extra: Mapping[str, object] | None = None,
 ) -> None:
     """results.csv, results.npz, summary.json, report.md + figures, timing.json.
 
@@ -77,6 +78,8 @@ def write_results(
             report sections (``ReportInputs.extra``).
         sections, figures: the report's sections and figure makers
             (:mod:`ttavo_jax.studies.report`).
+        summary_extra: more top-level entries of summary.json (another study's
+            summary, e.g. ``avoidability``).
     """
     out = Path(out)
     extra = dict(extra or {})
@@ -84,7 +87,9 @@ def write_results(
     atomic_write(out / "results.npz", npz_bytes(results_arrays(result, extra)))
     prov = result.timing.get("provenance")
     inputs = report_inputs(result, extra, prov)
-    write_json(out / "summary.json", summary_record(result, inputs))
+    write_json(
+        out / "summary.json", summary_record(result, inputs) | dict(summary_extra or {})
+    )
     report.write_report(out, inputs, sections, figures)
     # timing.json keeps one record per session (a resumed sweep appends one).
     sessions = []
