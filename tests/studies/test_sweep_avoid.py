@@ -116,7 +116,7 @@ def test_resampling_is_deterministic_per_key(tmp_path, monkeypatch):
     flagged = {(2, 0), (4, 0), (4, 1)}  # (index, attempt) "proven unavoidable"
     state = {"attempts": np.zeros(6, int)}
 
-    def fake(sw, scen, rows):
+    def fake(sw, scen, rows, indices):
         return np.array([(int(r), int(state["attempts"][r])) in flagged for r in rows])
 
     monkeypatch.setattr(sweep_avoid, "_proven_unavoidable", fake)

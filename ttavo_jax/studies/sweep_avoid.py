@@ -61,11 +61,13 @@ def physical_groups(sweep: Any) -> list[list[int]]:
 # Generation without proven-unavoidable encounters.
 
 
-def _proven_unavoidable(sweep, scen, indices) -> np.ndarray:
+def _proven_unavoidable(sweep, scen, rows, indices) -> np.ndarray:
+    """(len(rows),) bool: batch rows ``rows`` (scenario numbers ``indices``) proven
+    unavoidable for the first point's physical setting."""
     config, params, model = _point_physical(sweep, 0)
-    out = np.zeros(len(indices), bool)
-    for n, i in enumerate(indices):
-        r = classify(config, params, _take(scen, i), sweep.n_steps, model,
+    out = np.zeros(len(rows), bool)
+    for n, (row, i) in enumerate(zip(rows, indices, strict=True)):
+        r = classify(config, params, _take(scen, row), sweep.n_steps, model,
                      key=jax.random.key(int(i)))
         out[n] = r.cls == UNAVOIDABLE
     return out
@@ -80,13 +82,14 @@ def generate_avoidable(sweep: Any, indices: Any) -> tuple[Any, Any, np.ndarray]:
         duration=sweep.duration, dt=sweep.dt, dtype=sweep.dtype,
     )
     scen, info = gen(indices)
-    redo = np.flatnonzero(_proven_unavoidable(sweep, scen, range(len(indices))))
+    rows = np.arange(len(indices))
+    redo = rows[_proven_unavoidable(sweep, scen, rows, indices)]
     while len(redo) and attempts[redo].max() < MAX_ATTEMPTS:
         attempts[redo] += 1
         new_s, new_i = gen(indices[redo], attempts=attempts[redo])
         scen = _assign(scen, redo, new_s)
         info = _assign(info, redo, new_i)
-        redo = redo[_proven_unavoidable(sweep, scen, redo)]
+        redo = redo[_proven_unavoidable(sweep, scen, redo, indices[redo])]
     return scen, info, attempts
 
 
