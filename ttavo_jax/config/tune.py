@@ -10,7 +10,9 @@ key optional (docs/files.md lists each key and its check):
   ``validation_scenarios``, ``validate_every``, ``test_scenarios``, ``seed`` /
   ``validation_seed`` / ``test_seed`` (the three encounter sets are drawn from
   different seeds, so they are disjoint), ``duration``, ``dt``, ``model``, ``dtype``,
-  ``select`` (:data:`SELECTIONS`);
+  ``select`` (:data:`SELECTIONS`), ``encounters`` (:data:`ENCOUNTER_SETS`: ``"all"``,
+  or ``"avoidable"`` to train and validate only on encounters with a certificate of
+  avoidability, docs/avoidability.md; the evaluation then reports both);
 * ``[generator]``: encounter generator settings, as in a sweep file;
 * ``[params]``: the starting point — docs/method.md §4 keys (static ones too: the
   planner variant and extensions under which the tuning runs) and ``planner``;
@@ -62,6 +64,7 @@ TUNABLE: dict[str, str | tuple[float, float]] = {
 ZERO_START = 0.05  # start of a ``log`` key whose starting value is 0 (weight_speed)
 OPTIMIZERS = ("adam", "adamw", "adabelief", "rmsprop", "sgd")
 SELECTIONS = ("best-validation", "last")
+ENCOUNTER_SETS = ("all", "avoidable")
 DTYPES = ("float32", "float64")
 # Upper limits of the counts, so that a typo (10**15 encounters) is refused before
 # anything is allocated; far above any tuning run here (the default has 256 tests).
@@ -179,6 +182,7 @@ class TuneConfig:
     temperatures: tuple[tuple[str, float], ...]
     objective: soft_rollout.Objective
     text: str  # the TOML source (tune.toml of the outputs)
+    encounters: str = "all"  # "avoidable": train/validate on avoidable ones only
 
     @property
     def n_steps(self) -> int:
@@ -216,6 +220,7 @@ _TUNE_KEYS = (
     "model",
     "dtype",
     "select",
+    "encounters",
 )
 
 
@@ -298,6 +303,9 @@ def _tune_table(file: str, raw: Any, defaults: Mapping[str, Any]) -> dict[str, A
     out["model"] = kit.choice(file, "tune.model", t["model"], MODELS)
     out["dtype"] = kit.choice(file, "tune.dtype", t["dtype"], DTYPES)
     out["select"] = kit.choice(file, "tune.select", t["select"], SELECTIONS)
+    out["encounters"] = kit.choice(
+        file, "tune.encounters", t.get("encounters", "all"), ENCOUNTER_SETS
+    )
     return out
 
 

@@ -90,6 +90,21 @@ def encounter_batch(
     )
 
 
+def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray | None:
+    """(n,) bool, the encounters of a set with a certificate of avoidability
+    (docs/avoidability.md) for the start point's physical setting, or None when
+    ``cfg.encounters`` is ``"all"``."""
+    if cfg.encounters == "all" or n == 0:
+        return None
+    from ttavo_jax.studies.avoid_batch import classify_batch
+
+    scenarios, _ = encounter_batch(cfg, seed, n, dtype)
+    data = classify_batch(
+        cfg.config, cfg.start_params(dtype), scenarios, cfg.n_steps, cfg.model
+    )
+    return data["cls"] == "avoidable"
+
+
 _STATIC = ("config", "transforms", "n_steps", "model", "objective")
 
 
@@ -259,13 +274,18 @@ def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
     transforms = cfg.transforms()
     raw = jnp.asarray([t.raw0() for t in transforms], dtype)
     optimizer = make_optimizer(cfg)
-    train, _ = encounter_batch(cfg, cfg.seed, cfg.train_scenarios, dtype)
+    train, _ = encounter_batch(
+        cfg, cfg.seed, cfg.train_scenarios, dtype,
+        keep=avoidable_mask(cfg, cfg.seed, cfg.train_scenarios, dtype),
+    )
     if _size(train) < cfg.batch_size:
         raise ValueError(f"{_size(train)} training encounters, fewer than a batch")
     val = None
     if cfg.validation_scenarios:
         val, _ = encounter_batch(
-            cfg, cfg.validation_seed, cfg.validation_scenarios, dtype
+            cfg, cfg.validation_seed, cfg.validation_scenarios, dtype,
+            keep=avoidable_mask(cfg, cfg.validation_seed, cfg.validation_scenarios,
+                                dtype),
         )
     task = _Task(
         cfg=cfg,
@@ -354,6 +374,12 @@ def _run(cfg: TuneConfig, out: Path, say, resuming: bool) -> TuneResult:
     t0 = time.perf_counter()
     test, _ = encounter_batch(cfg, cfg.test_seed, cfg.test_scenarios, dtype)
     evaluation = evaluate(cfg, {"start": {}, "tuned": tuned}, test, dtype)
+    keep = avoidable_mask(cfg, cfg.test_seed, cfg.test_scenarios, dtype)
+    if keep is not None:
+        subset = jax.tree.map(lambda x: np.asarray(x)[keep], test)
+        evaluation["avoidable"] = evaluate(
+            cfg, {"start": {}, "tuned": tuned}, subset, dtype
+        )
     if first:
         evaluation["resumed_at_iteration"] = first
     timing["evaluation_s"] = time.perf_counter() - t0

@@ -154,11 +154,20 @@ def evaluate(
 
 
 def evaluation_table(result: TuneResult) -> str:
-    """Markdown: start vs tuned on the test encounters (hard planner)."""
+    """Markdown: start vs tuned on the test encounters (hard planner); with
+    ``encounters = "avoidable"`` also on the avoidable test encounters only."""
     ev = result.evaluation
+    lines = _evaluation_lines(ev, "held-out encounters")
+    if "avoidable" in ev:
+        lines += ["", *_evaluation_lines(ev["avoidable"], "avoidable held-out encounters "
+                                         "(docs/avoidability.md)")]
+    return "\n".join(lines)
+
+
+def _evaluation_lines(ev: Mapping[str, Any], what: str) -> list[str]:
     n = ev["test_scenarios"]
     lines = [
-        f"Hard planner ({ev['planner']}, {ev['model']} USV), {n} held-out encounters "
+        f"Hard planner ({ev['planner']}, {ev['model']} USV), {n} {what} "
         f"(test seed {ev['test_seed']}), {ev['n_steps']} steps each.",
         "",
         "| parameters | safe [%] (95 % Wilson CI) | tracking error mean d_xy [m] "
@@ -185,4 +194,4 @@ def evaluation_table(result: TuneResult) -> str:
             f"{pr['only_tuned_safe']}, only with the start {pr['only_start_safe']} "
             f"(exact McNemar p = {pr['mcnemar_p']:.3g}).",
         ]
-    return "\n".join(lines)
+    return lines
