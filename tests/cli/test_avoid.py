@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from ttavo_jax.cli.main import main
 
@@ -59,3 +60,12 @@ def test_avoid_bad_input_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--plot" in err[0]
     assert not (tmp_path / "enc_reference.npz").exists()
+
+
+@pytest.mark.slow
+def test_bench_avoid_json(capsys):
+    assert main(["bench", "--avoid", "2", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["encounters"] == 2 and record["benchmark"] == "avoidability"
+    assert sum(record["classes"].values()) == 2
+    assert record["total_s"] > 0 and "provenance" in record

@@ -86,6 +86,14 @@ def register(subparsers) -> None:
         "--profile-batch", type=_positive, default=PROFILE_BATCH, help="batch size"
     )
     p.add_argument(
+        "--avoid",
+        type=_positive,
+        metavar="N",
+        default=None,
+        help="instead of the table: time the avoidability classification of the "
+        "default sweep's first N encounters (docs/avoidability.md)",
+    )
+    p.add_argument(
         "--save-json", metavar="PATH", default=None, help="also write the JSON here"
     )
     p.set_defaults(run=run)
@@ -120,7 +128,12 @@ def run(args: argparse.Namespace) -> int:
 
     # float32 runs with x64 off: the kernels promote float32 inputs under x64.
     with jax.enable_x64(args.dtype == "float64"):
-        if args.profile:
+        if args.avoid:
+            from ttavo_jax.studies.bench_avoid import format_avoid, run_avoid_benchmark
+
+            record = run_avoid_benchmark(args.avoid, log)
+            text = format_avoid(record)
+        elif args.profile:
             from ttavo_jax.studies.profile import format_profile, run_profile
 
             record = run_profile(
