@@ -1,4 +1,7 @@
-"""ttavo_jax.core.envelope vs the focal definition and a literal r_disc (SPEC §2)."""
+"""ttavo_jax.core.envelope vs the focal definition and a literal r_disc.
+
+docs/method.md §2.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""ttavo_jax.core.geometry vs the dense-sampling reference (SPEC §1-§2)."""
+"""ttavo_jax.core.geometry vs the dense-sampling reference (docs/method.md §1-§2)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from ttavo_jax.core import geometry
 
 signed_distance = jax.jit(jax.vmap(geometry.ellipse_signed_distance))
 closest_point = jax.jit(jax.vmap(geometry.ellipse_closest_point))
-REL_TOL = 1e-6  # SPEC §2: exact to 1e-6 relative
+REL_TOL = 1e-6  # docs/method.md §2: exact to 1e-6 relative
 
 
 def _tolerance(points, a, b, ref_dist):

@@ -1,4 +1,7 @@
-"""plan_step (Algorithm 1, SPEC §3) and LOS guidance vs rules written out here."""
+"""plan_step (Algorithm 1) and LOS guidance vs rules written out here.
+
+docs/method.md §3.
+"""
 
 from __future__ import annotations
 
@@ -11,12 +14,17 @@ import pytest
 import reference as ref
 
 from ttavo_jax.core import guidance, vo
-from ttavo_jax.core.planner import plan_step, window_size
+from ttavo_jax.core.planner import (
+    command_heading,
+    heading_window,
+    plan_step,
+    window_size,
+)
 from ttavo_jax.core.types import Config, Params
 
 DT = 0.1
 PARAMS = Params.create(dtype=jnp.float64)
-SAFE_ABOVE, FORBIDDEN_BELOW = 0.05, -1e-4  # SPEC §2 band
+SAFE_ABOVE, FORBIDDEN_BELOW = 0.05, -1e-4  # docs/method.md §2 band
 
 
 @functools.lru_cache
@@ -101,7 +109,7 @@ def reference_step(config: Config, params: Params, state: dict, out) -> dict:
     """
     p = pdict(params)
     n_obs = state["obs_length"].shape[0]
-    # LOS nominal and the candidate grid (SPEC §3.2).
+    # LOS nominal and the candidate grid (docs/method.md §3, step 2).
     v_nom, psi_nom, _ = ref.los_nominal(
         state["usv_position"],
         state["hrov_position"],
@@ -264,8 +272,8 @@ def check_against_reference(config, params, states, out, mem, scenario):
         if "v_cmd" in want:
             ref.assert_close(o.velocity_cmd, want["v_cmd"], 0, 1e-12, "v_cmd " + ctx)
         if want["mode"] == 2 and config.emergency == "max-clearance":
-            # An admissible candidate of the grid (SPEC §3 extension); zero speed
-            # only when V_adm itself is empty.
+            # An admissible candidate of the grid (docs/method.md §3 extension); zero
+            # speed only when V_adm itself is empty.
             if want["admissible"].any():
                 dist = np.linalg.norm(want["velocities"] - o.velocity_cmd, axis=-1)
                 j, k = np.unravel_index(np.argmin(dist), dist.shape)
@@ -653,3 +661,39 @@ def test_gradients_wrt_params_are_finite(batch, scenario):
     total = np.asarray(grads.sampling_margin) + np.asarray(grads.usv_safety_radius)
     np.testing.assert_allclose(total, n_obs, atol=1e-12)
     assert np.any(np.asarray(grads.cruise_speed) != 0)
+
+
+# ------------------------------------------- heading window and command heading
+def test_heading_window_vs_brute_force(rng):
+    """planner.heading_window (hard and soft planner) vs |wrap(ψ − ψ_prev)| ≤ Δψ_max."""
+    sized = Config(window_headings=window_size(PARAMS))
+    step_max = float(PARAMS.heading_step_max)
+    for _ in range(100):
+        nom, prev = rng.uniform(-np.pi, np.pi, 2)
+        headings = vo.candidate_headings(Config(), PARAMS, jnp.asarray(nom))
+        h = np.asarray(headings)
+        want = np.abs((h - prev + np.pi) % (2 * np.pi) - np.pi) <= step_max
+        index, adm, over = heading_window(Config(), PARAMS, headings, prev)
+        np.testing.assert_array_equal(np.asarray(index), np.arange(h.shape[0]))
+        np.testing.assert_array_equal(np.asarray(adm), want)
+        assert not bool(over)
+        index, adm, over = (
+            np.asarray(x) for x in heading_window(sized, PARAMS, headings, prev)
+        )
+        assert index.shape == (sized.window_headings,) and not over
+        np.testing.assert_array_equal(np.diff(index), 1)  # consecutive fan positions
+        assert set(np.flatnonzero(want)) <= set(index.tolist())
+        np.testing.assert_array_equal(adm, want[index])
+    # A window smaller than the admissible set reports the overflow.
+    headings = vo.candidate_headings(Config(), PARAMS, jnp.asarray(0.0))
+    _, _, over = heading_window(Config(window_headings=2), PARAMS, headings, 0.0)
+    assert bool(over)
+
+
+def test_command_heading_keeps_the_previous_heading_at_rest():
+    """planner.command_heading: atan2, ψ_prev for a zero command, finite gradient."""
+    v = jnp.asarray([-1.0, 2.0])
+    assert float(command_heading(v, 0.3)) == float(jnp.arctan2(2.0, -1.0))
+    assert float(command_heading(jnp.zeros(2), 0.3)) == 0.3
+    g = jax.grad(lambda x: command_heading(x, jnp.asarray(0.3)))(jnp.zeros(2))
+    assert np.all(np.isfinite(np.asarray(g)))

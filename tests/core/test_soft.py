@@ -1,13 +1,13 @@
-"""The soft planner step and the differentiable rollout (ttavo_jax.core.soft).
+"""The soft planner step and the differentiable rollout (core.soft, core.soft_rollout).
 
 * As every temperature goes to 0 (× 1e-9) the soft step's command and tether length
   converge to ``plan_step``'s on random states that are not borderline (a decision
   within 1e-4 of its threshold, or a near-tie of the selection), for the paper method
-  and for tta-vo with every SPEC §3 extension.
+  and for tta-vo with every docs/method.md §3 extension.
 * Gradients: ``jax.test_util.check_grads`` (order 1, fwd and rev, float64) on the soft
   step; no NaN in gradients on 64 random states (float32), overstretched tethers
   included. Finite differences vs reverse mode on a short soft rollout (float64) are in
-  tests/test_tuning.py (they share the tiny tuning run's compilation).
+  tests/studies/test_tuning.py (they share the tiny tuning run's compilation).
 * The rollout's step is checkpointed (``remat`` in the gradient's jaxpr).
 
 Coarse candidate grids keep the compilations short; the relaxation does not depend on
@@ -25,11 +25,17 @@ import pytest
 from conftest import make_state, random_states
 from jax.test_util import check_grads
 
-from ttavo_jax.core import geometry, soft
-from ttavo_jax.core.planner import evade, plan_step, prelude, selection_cost, window_size
 from ttavo_jax.config.scenario import parse_scenario
-from ttavo_jax.sim.build import build
-from ttavo_jax.core.soft import Temperatures, soft_plan_step, soft_rollout
+from ttavo_jax.core import geometry, soft
+from ttavo_jax.core.planner import (
+    evade,
+    plan_step,
+    prelude,
+    selection_cost,
+    window_size,
+)
+from ttavo_jax.core.soft import Temperatures, soft_plan_step
+from ttavo_jax.core.soft_rollout import soft_rollout
 from ttavo_jax.core.tether import tether_excess
 from ttavo_jax.core.types import Config, Params
 from ttavo_jax.core.vo import (
@@ -38,6 +44,7 @@ from ttavo_jax.core.vo import (
     candidate_velocities,
     velocity_clearance,
 )
+from ttavo_jax.sim.build import build
 
 DT = 0.1
 GRID = dict(heading_samples=40, speed_samples=5, boundary_samples=36, depth_layers=4)
@@ -200,7 +207,7 @@ def _evasive_states(states, config, count):
 
 def test_check_grads_soft_step(states):
     """The paper configuration (the extensions' gradients: the NaN test below and the
-    finite differences of tests/test_tuning.py)."""
+    finite differences of tests/studies/test_tuning.py)."""
     params = Params.create(jnp.float64)
     config = _config(params)
     idx, temps = _evasive_states(states, config, 1)
@@ -222,7 +229,7 @@ def test_check_grads_soft_step(states):
 
 def test_no_nan_gradients_on_random_states(states):
     """float32 (the tuning's default dtype; float64 is covered by check_grads and the
-    finite differences of tests/test_tuning.py), every extension on."""
+    finite differences of tests/studies/test_tuning.py), every extension on."""
     dtype = jnp.float32
     obs, memory = jax.tree.map(
         lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x,
@@ -301,9 +308,6 @@ def test_rollout_step_is_checkpointed(short):
     assert "checkpoint" in text or "remat" in text
 
 
-@pytest.mark.xfail(
-    reason="in progress at the session stop: soft.log1mexp edge values", strict=False
-)
 def test_log1mexp_is_stable():
     x = jnp.asarray([-jnp.inf, -50.0, -1.0, -0.5, -1e-8, 0.0])
     got = np.asarray(soft.log1mexp(x))
@@ -316,10 +320,6 @@ def test_log1mexp_is_stable():
     assert np.all(np.isfinite(g))
 
 
-@pytest.mark.xfail(
-    reason="in progress at the session stop: Temperatures defaults changed",
-    strict=False,
-)
 def test_temperatures_scaled_and_create():
     t = Temperatures.create(jnp.float64, cost=0.5)
     s = t.scaled(0.1)

@@ -1,4 +1,7 @@
-"""ttavo_jax.core.tether vs eq. tether_update / tether_velocity (paper §III-A, SPEC §3)."""
+"""ttavo_jax.core.tether vs eq. tether_update / tether_velocity.
+
+Paper §III-A, docs/method.md §3.
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""ttavo_jax.core.vo vs a brute-force τ × boundary clearance (SPEC §2, eq. vo).
+"""ttavo_jax.core.vo vs a brute-force τ × boundary clearance (docs/method.md §2, vo).
 
-SPEC §2 contract: a candidate whose exact clearance
+docs/method.md §2 contract: a candidate whose exact clearance
 min_τ dist(r(τ), D_obs) − r_disc is ≥ 0.05 m must be safe, one whose clearance is
 ≤ −1e-4 m forbidden; in between either is fine.
 """
@@ -20,8 +20,8 @@ from hypothesis import strategies as st
 from ttavo_jax.core import geometry, vo
 from ttavo_jax.core.types import Config, Params
 
-SAFE_ABOVE = 0.05  # m, SPEC §2
-FORBIDDEN_BELOW = -1e-4  # m, SPEC §2
+SAFE_ABOVE = 0.05  # m, docs/method.md §2
+FORBIDDEN_BELOW = -1e-4  # m, docs/method.md §2
 CONFIG = Config()
 
 
@@ -212,7 +212,7 @@ def _describe(c, clr, idx, limit=3):
 
 
 def test_vo_membership_vs_brute_force(segment_cases):
-    """Zero misclassifications outside the SPEC §2 band on 21,000 cases."""
+    """Zero misclassifications outside the docs/method.md §2 band on 21,000 cases."""
     c = segment_cases
     clr, forb, safe, forbid, wrong_f, wrong_s = _classify(CONFIG, c)
     n = len(clr)
@@ -486,7 +486,7 @@ def test_obstacle_level_vs_brute_force(rng, scenario):
     clear = truth + st_["r_disc"][:, None] > 1e-3
     far = clear & (truth < 50)
     ref.assert_close(clr[far], truth[far], 0, 1e-4, "velocity_clearance")
-    # V_forb over the risk set: the SPEC §2 band rule.
+    # V_forb over the risk set: the docs/method.md §2 band rule.
     risk_b = np.broadcast_to(want_risk[:, None], shape)
     worst = np.where(risk_b, truth, np.inf).min(axis=-1)
     must_safe, must_forbid = worst >= SAFE_ABOVE, worst <= FORBIDDEN_BELOW
@@ -598,4 +598,4 @@ def test_candidate_grid(side, n_psi, n_u):
     ref.assert_close(speeds, want_u, 0, 1e-14, "speeds")
     ref.assert_close(vel, want_v, 0, 1e-14, "velocities")
     assert headings[0] == heading_nom if side == "starboard" else True
-    assert np.all(np.diff(headings) < 0)  # starboard = decreasing ψ (SPEC §1)
+    assert np.all(np.diff(headings) < 0)  # starboard = decreasing ψ (docs/method.md §1)

@@ -1,8 +1,10 @@
-"""Closed-loop rollout (SPEC §5-§7): vehicle motion, metrics, and the trajectory file.
+"""Closed-loop rollout: vehicle motion, metrics, and the trajectory file.
+
+docs/method.md §5-§6, docs/files.md.
 
 The scenario is short (40 s) and built from a scenario file, so the tests share one
 compiled rollout per USV model. The strongest test recomputes every recorded step with
-``plan_step`` from the trajectory file ALONE (SPEC §7's index rule).
+``plan_step`` from the trajectory file ALONE (the index rule of docs/files.md).
 """
 
 from __future__ import annotations
@@ -15,12 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ttavo_jax.studies.run import metrics_summary
-from ttavo_jax.core.planner import plan_step
-from ttavo_jax.sim.rollout import rollout
 from ttavo_jax.config.scenario import paper_scenario, parse_scenario
-from ttavo_jax.io.trajectory import load_trajectory, save_trajectory, trajectory_arrays
-from ttavo_jax.sim.build import build
+from ttavo_jax.core.planner import plan_step
 from ttavo_jax.core.types import (
     PARAM_KEYS,
     STATIC_KEYS,
@@ -30,6 +28,10 @@ from ttavo_jax.core.types import (
     Params,
     PlannerMemory,
 )
+from ttavo_jax.io.trajectory import load_trajectory, save_trajectory, trajectory_arrays
+from ttavo_jax.sim.build import build
+from ttavo_jax.sim.rollout import rollout
+from ttavo_jax.studies.run import metrics_summary
 
 SQRT3 = math.sqrt(3.0)
 
@@ -267,8 +269,9 @@ def observation_at(d: dict, k: int) -> Observation:
 
 
 def memory_at(d: dict, k: int, route_dir0: np.ndarray) -> PlannerMemory:
-    """SPEC §7: L_prev = L_tet[k−1] (L0 at 0), ψ_prev = psi_cmd[k−1] (route direction
-    at 0), e_UH = the last valid direction from the positions (−route direction)."""
+    """docs/files.md: L_prev = L_tet[k−1] (L0 at 0), ψ_prev = psi_cmd[k−1] (route
+    direction at 0), e_UH = the last valid direction from the positions (−route
+    direction)."""
     params = d["params"]
     if k == 0:
         length = params["tether_length_nominal"]

@@ -1,11 +1,13 @@
-"""Tether ellipsoidal envelope and tether planar-domain radius (paper §II, SPEC §2).
+"""Tether ellipsoidal envelope and tether planar-domain radius.
+
+Paper §II, docs/method.md §2.
 
 The envelope is the prolate spheroid with foci p_USV, p_HROV and distance sum L
 (eq. tether_ellipse / tether_quad). Its horizontal cross-section at depth z is an
 ellipse whose centre, semi-axes and principal directions follow in closed form from
 completing the square; see :func:`cross_section`.
 
-Design note (README "Design"): the USV is a focus, so the section centre m lies on the
+Design note (docs/method.md §2): the USV is a focus, so the section centre m lies on the
 horizontal line through p_USV,xy along e₁ (the horizontal projection of the major
 axis). The squared distance from p_USV,xy to the boundary point at angle θ is then
 
@@ -28,7 +30,7 @@ from jax.typing import ArrayLike
 
 from ttavo_jax.core.geometry import safe_norm, safe_sqrt
 
-DEGENERATE_MINOR = 1e-6  # m, b = c when L ≤ d (SPEC §2)
+DEGENERATE_MINOR = 1e-6  # m, b = c when L ≤ d (docs/method.md §2)
 
 
 @jax.tree_util.register_dataclass
@@ -90,7 +92,7 @@ def tether_spheroid(
 class CrossSection:
     """Horizontal cross-section {x_xy : (x − c)ᵀA(x − c) ≤ 1, x = (x_xy, z)}.
 
-    Parameterised as m + s₁ cos θ e₁ + s₂ sin θ e₂ (SPEC §2), s₁ ≥ s₂.
+    Parameterised as m + s₁ cos θ e₁ + s₂ sin θ e₂ (docs/method.md §2), s₁ ≥ s₂.
 
     Attributes:
         center: (…, 2) m, m.
@@ -117,7 +119,7 @@ def cross_section(
     With e_a = (h·ê, e_z), ζ = z − c_z and Λ = a² e_z² + b² h², completing the square
     in the quadratic form gives the section ellipse
 
-        ρ = 1 − ζ²/Λ,  s₁² = ρ a² b²/Λ,  s₂² = ρ b²,  m = c_xy + (a² − b²) e_z h ζ/Λ · ê.
+        ρ = 1 − ζ²/Λ, s₁² = ρ a² b²/Λ, s₂² = ρ b², m = c_xy + (a² − b²) e_z h ζ/Λ · ê.
 
     It is empty when ρ < 0.
     """
@@ -166,7 +168,7 @@ def boundary_points(section: CrossSection, n_theta: int) -> jax.Array:
 
 
 def layer_depths(draft: ArrayLike, n_layers: int) -> jax.Array:
-    """(…, N_z) m, z_k = −(k−1)/(N_z−1)·D, k = 1..N_z (SPEC §2)."""
+    """(…, N_z) m, z_k = −(k−1)/(N_z−1)·D, k = 1..N_z (docs/method.md §2)."""
     draft = jnp.asarray(draft)
     frac = jnp.arange(n_layers, dtype=draft.dtype) / (n_layers - 1)
     return -draft[..., None] * frac

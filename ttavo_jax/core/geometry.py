@@ -1,7 +1,7 @@
 """Planar geometry: angle wrapping, frames, obstacle domains, point–ellipse distance.
 
-SPEC §1-§2. Every function is written for one point / one ellipse and broadcasts over
-leading axes; batch with ``jax.vmap`` outside.
+docs/method.md §1-§2. Every function is written for one point / one ellipse and
+broadcasts over leading axes; batch with ``jax.vmap`` outside.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ SQRT3 = 3.0**0.5
 
 
 def wrap(angle: ArrayLike) -> jax.Array:
-    """Map angles (rad) to (−π, π] (SPEC §1)."""
+    """Map angles (rad) to (−π, π] (docs/method.md §1)."""
     angle = jnp.asarray(angle)
     wrapped = jnp.remainder(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
     return jnp.where(wrapped == -jnp.pi, jnp.pi, wrapped)
@@ -27,7 +27,7 @@ def unit(angle: ArrayLike) -> jax.Array:
 
 
 def to_body(vec: ArrayLike, heading: ArrayLike) -> jax.Array:
-    """Rotate inertial (…, 2) vectors into a frame with x along ``heading`` (R(ψ)ᵀ v)."""
+    """Rotate inertial (…, 2) vectors into the frame with x along ``heading`` (Rᵀv)."""
     vec = jnp.asarray(vec)
     c, s = jnp.cos(heading), jnp.sin(heading)
     c, s = jnp.asarray(c)[..., None], jnp.asarray(s)[..., None]
@@ -61,6 +61,50 @@ def obstacle_semi_axes(
     return SQRT3 * jnp.asarray(length) / 2, SQRT3 * jnp.asarray(beam) / 2
 
 
+def _eberly_root(
+    g0_num: jax.Array,
+    g1_num: jax.Array,
+    c: jax.Array,
+    minor: jax.Array,
+    u0: jax.Array,
+    iterations: int,
+    bisections: int,
+) -> jax.Array:
+    """Root u of F(u) = (g0_num/(u + c))² + (g1_num/u)² − 1 from u0 (F(u0) ≥ 0).
+
+    F is convex and decreasing: log-space bisection of [u0, hi], then Newton from the
+    left end of the bracket (:func:`ellipse_foot`).
+    """
+
+    def residual(u):
+        g0, g1 = g0_num / (u + c), g1_num / u
+        return g0 * g0 + g1 * g1 - 1.0
+
+    # Bracket: F(lo) ≥ 0 at lo = u₀; F(hi) < 0 at hi = ‖(major·y₀, minor·y₁)‖ + minor²
+    # (there Σ (e_i y_i/(t + e_i²))² < Σ (e_i y_i)²/t² = 1). Halve it in log space,
+    # then Newton from the left end: few steps even when hi/lo is huge.
+    hi = jnp.sqrt(g0_num * g0_num + g1_num * g1_num) + minor * minor
+    hi = jnp.maximum(hi, u0)
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = jnp.sqrt(lo * hi)
+        left = residual(mid) >= 0
+        return jnp.where(left, mid, lo), jnp.where(left, hi, mid)
+
+    u, _ = jax.lax.fori_loop(0, bisections, bisect, (u0, hi))
+
+    def newton(_, u):
+        s, r = 1.0 / (u + c), 1.0 / u
+        g0, g1 = g0_num * s, g1_num * r
+        f = g0 * g0 + g1 * g1 - 1.0
+        half_slope = g0 * g0 * s + g1 * g1 * r  # −F'(u)/2
+        half_slope = jnp.where(half_slope > 0, half_slope, 1.0)
+        return jnp.maximum(u + 0.5 * f / half_slope, 0.5 * u)
+
+    return jax.lax.fori_loop(0, iterations, newton, u)
+
+
 def ellipse_foot(
     px: ArrayLike,
     py: ArrayLike,
@@ -84,7 +128,8 @@ def ellipse_foot(
     in log space.
 
     Components are passed separately (structure of arrays) and the Newton steps run
-    in a ``fori_loop``: both keep XLA's CPU code vectorised (README "Performance").
+    in a ``fori_loop``: both keep XLA's CPU code vectorised
+    (docs/results/performance.md).
 
     Args:
         px, py: (…) m, point in the ellipse frame.
@@ -92,8 +137,9 @@ def ellipse_foot(
         iterations: Newton steps (static).
         bisections: log-space bisection steps before Newton (static). The defaults
             (6 + 8) reach float64 round-off for aspect ratios to 10³ and distances to
-            30 semi-axes (tests/test_geometry.py); the VO's end-point test uses fewer
-            (``Config.vo_bisections`` + ``vo_newton_iterations``: error < 1e-3 m).
+            30 semi-axes (tests/core/test_geometry.py); the VO's end-point test uses
+            fewer (``Config.vo_bisections`` + ``vo_newton_iterations``: error
+            < 1e-3 m).
 
     Returns:
         signed distance (…) m (negative inside), foot point x (…) m, y (…) m.
@@ -113,33 +159,7 @@ def ellipse_foot(
     u = jnp.where(u_ok, u, 1.0)
     g1_num = jnp.where(u_ok, minor * y1, 0.0)
 
-    def residual(u):
-        g0, g1 = g0_num / (u + c), g1_num / u
-        return g0 * g0 + g1 * g1 - 1.0
-
-    # Bracket: F(lo) ≥ 0 at lo = u₀; F(hi) < 0 at hi = ‖(major·y₀, minor·y₁)‖ + minor²
-    # (there Σ (e_i y_i/(t + e_i²))² < Σ (e_i y_i)²/t² = 1). Halve it in log space,
-    # then Newton from the left end: few steps even when hi/lo is huge.
-    hi = jnp.sqrt(g0_num * g0_num + g1_num * g1_num) + minor * minor
-    hi = jnp.maximum(hi, u)
-
-    def bisect(_, bracket):
-        lo, hi = bracket
-        mid = jnp.sqrt(lo * hi)
-        left = residual(mid) >= 0
-        return jnp.where(left, mid, lo), jnp.where(left, hi, mid)
-
-    u, _ = jax.lax.fori_loop(0, bisections, bisect, (u, hi))
-
-    def newton(_, u):
-        s, r = 1.0 / (u + c), 1.0 / u
-        g0, g1 = g0_num * s, g1_num * r
-        f = g0 * g0 + g1 * g1 - 1.0
-        half_slope = g0 * g0 * s + g1 * g1 * r  # −F'(u)/2
-        half_slope = jnp.where(half_slope > 0, half_slope, 1.0)
-        return jnp.maximum(u + 0.5 * f / half_slope, 0.5 * u)
-
-    u = jax.lax.fori_loop(0, iterations, newton, u)
+    u = _eberly_root(g0_num, g1_num, c, minor, u, iterations, bisections)
     x0 = major * g0_num / (u + c)
     x1 = minor * g1_num / u
     # Closed form: on the major axis, inside, |y0| < c/major → the foot leaves the axis.
@@ -188,7 +208,7 @@ def ellipse_signed_distance(
 ) -> jax.Array:
     """Signed distance (…) m from ``point`` (…, 2) to the ellipse x²/a² + y²/b² ≤ 1.
 
-    Negative inside. See :func:`ellipse_closest_point` (SPEC §2, metrics).
+    Negative inside. See :func:`ellipse_closest_point` (docs/method.md §2, metrics).
     """
     return ellipse_closest_point(point, a, b, iterations, bisections)[0]
 

@@ -1,10 +1,10 @@
-"""Per-step and per-run safety metrics (SPEC §6).
+"""Per-step and per-run safety metrics (docs/method.md §6).
 
 Per step: d_bd[k, i] = sd(p_USV,xy, D_obs,i) − r_tether[k, i] (the tether-aware radius
 from the state at k and L_prev, for every variant), m_tet[k] = L_tet[k] − d_UH[k], the
-hull clearance sd − r_hull, and the tracking distance d_xy. Per run the minima, maxima and
-counts are accumulated in the scan carry (:class:`RunMetrics`), so a sweep does not have
-to store trajectories.
+hull clearance sd − r_hull, and the tracking distance d_xy. Per run the minima, maxima
+and counts are accumulated in the scan carry (:class:`RunMetrics`), so a sweep does not
+have to store trajectories.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from ttavo_jax.core.geometry import obstacle_signed_distance
 from ttavo_jax.core.types import MODE_EMERGENCY, Obstacles
 
 METRIC_ITERATIONS = (
-    30  # Newton steps: exact to float round-off (tests/test_geometry.py)
+    30  # Newton steps: exact to float round-off (tests/core/test_geometry.py)
 )
 
 
@@ -49,7 +49,7 @@ def step_metrics(
     distance_3d: jax.Array,
     d_xy: jax.Array,
 ) -> StepMetrics:
-    """Metrics at step k from the true state (SPEC §6)."""
+    """Metrics at step k from the true state (docs/method.md §6)."""
     sd = obstacle_signed_distance(
         usv_xy,
         obstacles.position[:, :2],
@@ -67,7 +67,7 @@ def step_metrics(
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RunMetrics:
-    """Per-run metrics (SPEC §6), accumulated over the steps.
+    """Per-run metrics (docs/method.md §6), accumulated over the steps.
 
     Attributes:
         d_bd_min: (N,) m per obstacle slot (+inf for inactive slots).
@@ -100,7 +100,7 @@ class RunMetrics:
 
     @property
     def safe(self) -> jax.Array:
-        """() bool, d_bd,min > 0 and m_tet,min > 0 (SPEC §6)."""
+        """() bool, d_bd,min > 0 and m_tet,min > 0 (docs/method.md §6)."""
         return (self.d_bd_min_all > 0) & (self.m_tet_min > 0)
 
     @classmethod

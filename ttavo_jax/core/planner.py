@@ -1,8 +1,9 @@
-"""One TTA-VO planner step: Algorithm 1 with eq. (select), SPEC §3.
+"""One TTA-VO planner step: Algorithm 1 with eq. (select), docs/method.md §3.
 
 ``plan_step`` is written for one scenario with N obstacle slots; vmap it over scenarios
-and parameter points outside. The three variants of the paper's ablation and the SPEC §3
-extensions share this one code path; static options pick the branches at trace time.
+and parameter points outside. The three variants of the paper's ablation and the
+extensions of docs/method.md §3 share this one code path; static options pick the
+branches at trace time.
 """
 
 from __future__ import annotations
@@ -44,13 +45,13 @@ from ttavo_jax.core.vo import (
     velocity_clearance,
 )
 
-SOFT_TETHER_WEIGHT = 1000.0  # SPEC §3, tether_constraint = "soft"
+SOFT_TETHER_WEIGHT = 1000.0  # docs/method.md §3, tether_constraint = "soft"
 
 
 def planner_radius(
     config: Config, params: Params, obs: Observation, tether_length: ArrayLike
 ) -> jax.Array:
-    """(N,) m, the planner's r_disc: tether-aware (tta-vo, planar-vo) or r_fixed (basic-vo)."""
+    """(N,) m, the planner's r_disc: tether-aware, or r_fixed for basic-vo."""
     draft = obs.obstacles.draft
     if config.planner == "basic-vo":
         return jnp.broadcast_to(params.fixed_domain_radius, draft.shape).astype(
@@ -62,7 +63,7 @@ def planner_radius(
 def tether_radius(
     config: Config, params: Params, obs: Observation, tether_length: ArrayLike
 ) -> jax.Array:
-    """(N,) m, tether-aware r_disc,i from L_prev and the current foci (eq. tether_domain)."""
+    """(N,) m, tether-aware r_disc,i from L_prev and the foci (eq. tether_domain)."""
     return disc_radius(
         obs.usv_position,
         obs.hrov_position,
@@ -81,7 +82,7 @@ def selection_cost(
 ) -> jax.Array:
     """(…) J(v) = w1‖v − v_nom‖² + w2‖v − v_USV,xy‖² + w3(‖v‖ − ‖v_nom‖)² (eq. select).
 
-    w3 = ``weight_speed`` is the SPEC §3 extension (0 in the paper).
+    w3 = ``weight_speed`` is the docs/method.md §3 extension (0 in the paper).
     """
     v = jnp.asarray(velocities)
     j = params.weight_tracking * jnp.sum((v - v_nom) ** 2, -1)
@@ -128,7 +129,7 @@ def prelude(
     memory: PlannerMemory,
     dt: ArrayLike,
 ) -> Prelude:
-    """LOS, domains, risk set, v_nom ∈ V_forb?, tether rule (Algorithm 1, steps 1, 3-5)."""
+    """LOS, domains, risk set, v_nom ∈ V_forb?, tether rule (Algorithm 1, 1, 3-5)."""
     obstacles = obs.obstacles
     usv_xy = obs.usv_position[:2]
     tether_length = memory.tether_length
@@ -177,6 +178,72 @@ def prelude(
     )
 
 
+def heading_window(
+    config: Config, params: Params, headings: jax.Array, heading_prev: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The evaluated part of the heading fan, for the hard and the soft planner.
+
+    V_adm's heading condition is |wrap(ψ − ψ_cmd_prev)| ≤ Δψ_max. With
+    ``config.window_headings = None`` the whole fan is evaluated; otherwise the
+    ``window_headings`` consecutive fan headings starting at the first admissible one
+    (the admissible headings are contiguous on the fan, which spans < 2π − 2Δψ_max).
+    Every admissible heading is among them when the window is sized by
+    :func:`window_size`; fan order is kept, so the selection and its tie-breaking are
+    those of the full fan.
+
+    Args:
+        config: static ``window_headings``.
+        params: ``heading_step_max`` () rad.
+        headings: (n_h,) rad, the fan (``vo.candidate_headings``).
+        heading_prev: () rad, ψ_cmd^{t−Δt}.
+
+    Returns:
+        (fan positions (n_c,) int32, their admissibility (n_c,) bool, () bool overflow:
+        some admissible heading is outside the window).
+    """
+    admissible = jnp.abs(wrap(headings - heading_prev)) <= params.heading_step_max
+    n_fan = headings.shape[0]
+    if config.window_headings is None:
+        return jnp.arange(n_fan, dtype=jnp.int32), admissible, jnp.zeros((), bool)
+    width = min(config.window_headings, n_fan)
+    start = jnp.clip(jnp.argmax(admissible), 0, n_fan - width)
+    index = (start + jnp.arange(width)).astype(jnp.int32)
+    overflow = jnp.sum(admissible) > jnp.sum(admissible[index])
+    return index, admissible[index], overflow
+
+
+def window_candidates(
+    config: Config, params: Params, heading_nom: jax.Array, heading_prev: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The candidate grid on :func:`heading_window` (Algorithm 1, step 4).
+
+    Args:
+        heading_nom: () rad, ψ_nom (the fan starts there, docs/method.md §3, step 2).
+        heading_prev: () rad, ψ_cmd^{t−Δt}.
+
+    Returns:
+        (velocities (n_c, n_u, 2) m/s, fan positions (n_c,) int32, admissible
+        headings (n_c,) bool, () bool window overflow).
+    """
+    headings = candidate_headings(config, params, heading_nom)
+    index, admissible, overflow = heading_window(config, params, headings, heading_prev)
+    velocities = candidate_velocities(headings[index], candidate_speeds(config, params))
+    return velocities, index, admissible, overflow
+
+
+def command_heading(velocity: jax.Array, fallback: jax.Array) -> jax.Array:
+    """() rad, atan2 of a (2,) command; ``fallback`` (ψ_cmd_prev) where it is zero.
+
+    A stop keeps the previous heading command (eq. select). Double where: the
+    gradient is finite at zero (the soft planner differentiates through it).
+    """
+    sq = jnp.sum(velocity * velocity)
+    ok = sq > 0
+    x = jnp.where(ok, velocity[0], 1.0)
+    y = jnp.where(ok, velocity[1], 0.0)
+    return jnp.where(ok, jnp.arctan2(y, x), fallback)
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Evasion:
@@ -209,30 +276,13 @@ def evade(
 ) -> Evasion:
     """Candidate grid, V_adm, V_pre, V_safe and eq. (select) (Algorithm 1, step 4).
 
-    With ``config.window_headings = None`` the whole fan is evaluated. Otherwise only
-    ``window_headings`` consecutive fan headings starting at the first admissible one:
-    every admissible heading is among them (fan order kept, so the selection and its
-    tie-breaking are unchanged); the rest of the fan cannot be chosen (Δψ_max window).
-    ``window_overflow`` reports a too small window (the caller sizes it from the
-    parameters, see ``window_size``).
+    The grid is evaluated on :func:`heading_window` only (the rest of the fan is
+    outside V_adm); ``window_overflow`` reports a too small window (the caller sizes
+    it from the parameters, see :func:`window_size`).
     """
-    headings = candidate_headings(config, params, pre.heading_nom)
-    admissible_h = (
-        jnp.abs(wrap(headings - memory.heading_cmd)) <= params.heading_step_max
+    velocities, index, admissible_h, overflow = window_candidates(
+        config, params, pre.heading_nom, memory.heading_cmd
     )
-    n_fan = headings.shape[0]
-    if config.window_headings is None:
-        index = jnp.arange(n_fan, dtype=jnp.int32)
-        overflow = jnp.zeros((), bool)
-    else:
-        # The admissible headings are contiguous on the fan (it spans < 2π − 2Δψ_max):
-        # evaluate the window starting at the first one.
-        width = min(config.window_headings, n_fan)
-        start = jnp.clip(jnp.argmax(admissible_h), 0, n_fan - width)
-        index = (start + jnp.arange(width)).astype(jnp.int32)
-        overflow = jnp.sum(admissible_h) > jnp.sum(admissible_h[index])
-    admissible_h = admissible_h[index]
-    velocities = candidate_velocities(headings[index], candidate_speeds(config, params))
     clear = velocity_clearance(
         config,
         params,
@@ -261,7 +311,7 @@ def evade(
     flat_v = velocities.reshape(-1, 2)
     velocity = flat_v[best]
 
-    # Emergency command (eq. select, third case; SPEC §3 ``emergency`` extension).
+    # Emergency command (eq. select, third case; docs/method.md §3 ``emergency``).
     v_emergency = jnp.zeros(2, flat_v.dtype)
     if config.emergency == "max-clearance":
         worst = jnp.min(jnp.where(pre.in_risk, clear, jnp.inf), axis=-1)
@@ -291,9 +341,7 @@ def finish(
     ).astype(jnp.int32)
     v_cmd = jnp.where(pre.nominal_safe, pre.v_nom, evasion_velocity)
     speed_cmd = safe_norm(v_cmd)
-    heading_cmd = jnp.where(
-        speed_cmd > 0, jnp.arctan2(v_cmd[1], v_cmd[0]), memory.heading_cmd
-    )
+    heading_cmd = command_heading(v_cmd, memory.heading_cmd)
     memory = PlannerMemory(pre.tether_length, heading_cmd, pre.separation_dir)
     return v_cmd, heading_cmd, speed_cmd, mode, memory
 
@@ -306,11 +354,11 @@ def plan_step(
     memory: PlannerMemory,
     dt: ArrayLike,
 ) -> tuple[PlanOutput, PlannerMemory]:
-    """TTA-VO planning step (Algorithm 1, SPEC §3).
+    """TTA-VO planning step (Algorithm 1, docs/method.md §3).
 
     Args:
         config: static options (grid sizes, variant, extensions).
-        params: traced parameters (SPEC §4).
+        params: traced parameters (docs/method.md §4).
         obs: the state seen at t.
         memory: L_tet^{t−Δt}, ψ_cmd^{t−Δt}, last valid e_UH.
         dt: () s, planning period Δt.

@@ -5,7 +5,7 @@ the candidate grid: its command is piecewise constant in the parameters, so it h
 useful gradient. :func:`soft_plan_step` replaces every decision of Algorithm 1 by a
 probability and every selection by a weighted mean; each temperature of
 :class:`Temperatures` controls one relaxation, and as all of them go to 0 the soft step
-converges to the hard one on states that are not borderline (tests/test_soft.py):
+converges to the hard one on states that are not borderline (tests/core/test_soft.py):
 
 * risk set: ρ_i = σ((d_risk − d_i)/τ_risk) (``risk_screening = "domain"``: d_i is the
   domain clearance sd0 − r_disc), times the active flag;
@@ -42,15 +42,13 @@ c_i(v) + 1000 m·(1 − ρ_i); ε_J = :data:`MAX_CLEARANCE_TIE_WEIGHT` (1e-3 m) 
 the hard planner's "exact ties broken by J" (near-ties closer than ε_J·ΔJ are
 borderline).
 
-The rollout (:func:`soft_rollout`) is a ``lax.scan`` over the steps with
-``jax.checkpoint`` on the step (memory O(K) carries, not O(K) grids), the USV models of
-``vehicles.usv_step`` (kinematic by default) and the objective of :class:`Objective`.
+The differentiable closed loop and the tuning objective built on this step are in
+:mod:`ttavo_jax.core.soft_rollout`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import Any
 
@@ -58,16 +56,15 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.core.geometry import safe_norm, unit, wrap
+from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.guidance import los_nominal
-from ttavo_jax.core.metrics import step_metrics
 from ttavo_jax.core.planner import (
     SOFT_TETHER_WEIGHT,
+    command_heading,
     planner_radius,
     selection_cost,
-    tether_radius,
+    window_candidates,
 )
-from ttavo_jax.sim.rollout import observe
 from ttavo_jax.core.tether import (
     recovered_length,
     released_length,
@@ -75,15 +72,8 @@ from ttavo_jax.core.tether import (
     separation_rate_limit,
     tether_excess,
 )
-from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory, Scenario
-from ttavo_jax.core.vehicles import UsvState, first_route_direction, usv_step
-from ttavo_jax.core.vo import (
-    candidate_headings,
-    candidate_speeds,
-    candidate_velocities,
-    obstacle_frames,
-    velocity_clearance,
-)
+from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory
+from ttavo_jax.core.vo import obstacle_frames, velocity_clearance
 
 LN2 = math.log(2.0)
 TINY = 1e-30
@@ -237,36 +227,235 @@ def log_none(log_weights: jax.Array) -> jax.Array:
     return jnp.sum(log1mexp(log_weights))
 
 
-def safe_heading(vec: jax.Array, fallback: jax.Array) -> jax.Array:
-    """atan2 of a (2,) vector, ``fallback`` (rad) where it is zero (finite gradient)."""
-    sq = jnp.sum(vec * vec)
-    ok = sq > 0
-    x = jnp.where(ok, vec[0], 1.0)
-    y = jnp.where(ok, vec[1], 0.0)
-    return jnp.where(ok, jnp.arctan2(y, x), fallback)
-
-
-def heading_window(
-    config: Config, params: Params, headings: jax.Array, heading_prev: jax.Array
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Evaluated fan positions (n_c,), their admissibility (n_c,), overflow flag.
-
-    The same window as ``planner.evade``: ``Config.window_headings`` consecutive fan
-    headings from the first admissible one (the full fan when it is None).
-    """
-    admissible = jnp.abs(wrap(headings - heading_prev)) <= params.heading_step_max
-    n_fan = headings.shape[0]
-    if config.window_headings is None:
-        return jnp.arange(n_fan, dtype=jnp.int32), admissible, jnp.zeros((), bool)
-    width = min(config.window_headings, n_fan)
-    start = jnp.clip(jnp.argmax(admissible), 0, n_fan - width)
-    index = (start + jnp.arange(width)).astype(jnp.int32)
-    overflow = jnp.sum(admissible) > jnp.sum(admissible[index])
-    return index, admissible[index], overflow
-
-
 # --------------------------------------------------------------------------------------
 # The soft planner step.
+
+
+def soft_tether_rule(
+    config: Config,
+    params: Params,
+    temps: Temperatures,
+    obs: Observation,
+    length_prev: jax.Array,
+    p_nom: jax.Array,
+    distance_3d: jax.Array,
+    d_xy: jax.Array,
+    dt: ArrayLike,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Soft eq. tether_update (a mixture of its branches), c_xy (eq. tether_velocity).
+
+    Args:
+        obs: the state seen at t (the heights of the USV and the HROV).
+        length_prev: () m, L_prev.
+        p_nom: () P(v_nom ∈ V_forb).
+        distance_3d, d_xy: () m, d_UH and its horizontal part.
+        dt: () s.
+
+    Returns:
+        (P(release) (), L_tet^t () m, c_xy () m/s with L_ava = the released length).
+    """
+    released = released_length(length_prev, params, dt)
+    height = jnp.abs(obs.usv_position[2] - obs.hrov_position[2])
+    if config.planner != "tta-vo":
+        p_release = jnp.zeros((), distance_3d.dtype)
+        return p_release, length_prev, separation_rate_limit(released, height, d_xy, dt)
+    trigger = jax.nn.sigmoid(
+        (distance_3d - params.release_threshold * length_prev) / temps.release
+    )
+    p_release = p_nom * trigger
+    # R_rec needs L_prev > L0; continuous there (the recovered length is L0).
+    recovered = jnp.where(
+        length_prev > params.tether_length_nominal,
+        recovered_length(length_prev, params, dt, distance_3d, config.recovery_guard),
+        length_prev,
+    )
+    new_length = (
+        p_release * released
+        + (1.0 - p_nom) * recovered
+        + (p_nom - p_release) * length_prev
+    )
+    return p_release, new_length, separation_rate_limit(released, height, d_xy, dt)
+
+
+def soft_selection(
+    config: Config,
+    temps: Temperatures,
+    velocities: jax.Array,
+    log_pre: jax.Array,
+    excess: jax.Array,
+    cost: jax.Array,
+    weight_sum: jax.Array,
+    p_release: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Soft eq. (select) over V_pre and V_pre ∩ V_tet, blended by P(release).
+
+    Args:
+        velocities: (n_c, n_u, 2) m/s, the candidates on the heading window.
+        log_pre: (n_c, n_u) log P(v ∈ V_pre) (−inf outside V_adm).
+        excess: (n_c, n_u) m/s, V_tet excess (``tether.tether_excess``).
+        cost: (n_c, n_u) J(v) (``planner.selection_cost``).
+        weight_sum: () w1 + w2 + w3.
+        p_release: () P(release).
+
+    Returns:
+        (the moving part of the evasive command (2,) m/s, P(V_safe = ∅) ()).
+    """
+    enabled = config.planner == "tta-vo"
+    log_pt = log_pre - jax.nn.softplus(excess / temps.tether)
+    cost_scale = temps.cost * weight_sum
+    # Softmin of J/(Σw) + κ·(−log s): infeasibility is priced, so it outweighs any
+    # cost saving as the temperatures go to 0 (module docstring).
+    price = FEASIBILITY_PRICE / temps.cost
+    v_pre, _ = soft_select(price * log_pre - cost / cost_scale, velocities)
+    none_pre = jnp.exp(log_none(log_pre))  # E_pre: V_pre = ∅
+    if enabled:
+        v_pt, _ = soft_select(price * log_pt - cost / cost_scale, velocities)
+        none_pt = jnp.exp(log_none(log_pt))  # E_pt: V_pre ∩ V_tet = ∅
+    else:
+        v_pt, none_pt = v_pre, none_pre
+    w_pre = (1.0 - p_release) * (1.0 - none_pre)  # kept tether, V_pre ≠ ∅
+    w_pt = p_release * (1.0 - none_pt)  # released, V_pre ∩ V_tet ≠ ∅
+    moving = w_pre * v_pre + w_pt * v_pt
+    if enabled and config.tether_constraint == "soft":
+        soft_cost = cost + SOFT_TETHER_WEIGHT * jnp.maximum(excess, 0.0)
+        v_soft, _ = soft_select(price * log_pre - soft_cost / cost_scale, velocities)
+        w_soft = p_release * jnp.maximum(none_pt - none_pre, 0.0)
+        return moving + w_soft * v_soft, none_pre
+    return moving, (1.0 - p_release) * none_pre + p_release * none_pt
+
+
+def soft_emergency(
+    config: Config,
+    temps: Temperatures,
+    clear: jax.Array,
+    risk_logit: jax.Array,
+    active: jax.Array,
+    admissible: jax.Array,
+    cost: jax.Array,
+    weight_sum: jax.Array,
+    velocities: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Soft emergency command (eq. select, third case; docs/method.md §3 ``emergency``).
+
+    Args:
+        clear: (n_c, n_u, N) m, VO clearances of the candidates.
+        risk_logit, active: (N,), :func:`soft_risk`.
+        admissible: (n_c, n_u) bool, V_adm.
+        cost, weight_sum, velocities: as in :func:`soft_selection`.
+
+    Returns:
+        (v_emergency (2,) m/s, P(stop | V_safe = ∅) ()).
+    """
+    dtype = clear.dtype
+    if config.emergency != "max-clearance":
+        return jnp.zeros(2, dtype), jnp.ones((), dtype)
+    # Soft min over the risk set: out-of-risk slots are pushed NO_RISK_CLEARANCE
+    # away (continuous in ρ; the hard min over I_risk as ρ → 0/1), plus a sentinel
+    # row for an empty risk set.
+    tau = temps.clearance
+    rho = jnp.where(active, jax.nn.sigmoid(risk_logit), 0.0)
+    shifted = clear + NO_RISK_CLEARANCE * (1.0 - rho)
+    sentinel = jnp.full(clear.shape[:-1] + (1,), NO_RISK_CLEARANCE, dtype)
+    shifted = jnp.concatenate([shifted, sentinel], axis=-1)
+    worst = -tau * jax.nn.logsumexp(-shifted / tau, axis=-1)  # (n_c, n_u)
+    score = (worst - MAX_CLEARANCE_TIE_WEIGHT * cost / weight_sum) / tau
+    v_emergency, any_admissible = soft_select(
+        jnp.where(admissible, score, -jnp.inf), velocities
+    )
+    return v_emergency, jnp.where(any_admissible, 0.0, 1.0)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SoftPrelude:
+    """Everything of a soft step but the candidate grid (cf. ``planner.Prelude``).
+
+    Attributes are per scenario, N obstacle slots.
+    """
+
+    v_nom: jax.Array  # (2,) m/s
+    heading_nom: jax.Array  # () rad
+    d_xy: jax.Array  # () m
+    distance_3d: jax.Array  # () m
+    separation_dir: jax.Array  # (2,) e_UH
+    r_disc: jax.Array  # (N,) m
+    r0: jax.Array  # (N, 2) m, USV in each obstacle frame
+    a: jax.Array  # (N,) m
+    b: jax.Array  # (N,) m
+    sd0: jax.Array  # (N,) m, sd(p_USV, D_obs)
+    risk_logit: jax.Array  # (N,) z_i, ρ_i = σ(z_i)
+    active: jax.Array  # (N,) bool
+    p_nom: jax.Array  # () P(v_nom ∈ V_forb)
+    p_release: jax.Array  # () P(release)
+    tether_length: jax.Array  # () m, the blended L_tet^t
+    c_xy: jax.Array  # () m/s
+
+
+def soft_clearance(
+    config: Config, params: Params, obs: Observation, pre: SoftPrelude, v: ArrayLike
+) -> jax.Array:
+    """(…, N) m, ``vo.velocity_clearance`` of velocities (…, 2) m/s."""
+    return velocity_clearance(
+        config,
+        params,
+        obs.obstacles,
+        pre.r0,
+        pre.a,
+        pre.b,
+        pre.sd0,
+        pre.r_disc,
+        v,
+    )
+
+
+def soft_prelude(
+    config: Config,
+    params: Params,
+    temps: Temperatures,
+    obs: Observation,
+    memory: PlannerMemory,
+    dt: ArrayLike,
+) -> SoftPrelude:
+    """LOS, domains, soft risk set, P(v_nom ∈ V_forb), tether rule (steps 1, 3, 5)."""
+    obstacles = obs.obstacles
+    usv_xy = obs.usv_position[:2]
+    length_prev = memory.tether_length
+    v_nom, heading_nom, _ = los_nominal(
+        obs.usv_position, obs.hrov_position, obs.route_direction, params
+    )
+    distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
+    e_uh, d_xy = separation(obs.usv_position, obs.hrov_position, memory.separation_dir)
+    r_disc = planner_radius(config, params, obs, length_prev)
+    r0, a, b, sd0 = obstacle_frames(obstacles, usv_xy)
+    risk_logit, active = soft_risk(
+        config, params, temps, obstacles, usv_xy, sd0, r_disc
+    )
+    clear_nom = velocity_clearance(
+        config, params, obstacles, r0, a, b, sd0, r_disc, v_nom
+    )
+    log_ok_nom = log_not_forbidden(config, temps, clear_nom, risk_logit, active)
+    p_nom = -jnp.expm1(log_ok_nom)
+    p_release, new_length, c_xy = soft_tether_rule(
+        config, params, temps, obs, length_prev, p_nom, distance_3d, d_xy, dt
+    )
+    return SoftPrelude(
+        v_nom,
+        heading_nom,
+        d_xy,
+        distance_3d,
+        e_uh,
+        r_disc,
+        r0,
+        a,
+        b,
+        sd0,
+        risk_logit,
+        active,
+        p_nom,
+        p_release,
+        new_length,
+        c_xy,
+    )
 
 
 def soft_plan_step(
@@ -281,7 +470,7 @@ def soft_plan_step(
 
     Args:
         config: static options (variant, extensions, grid, ``window_headings``).
-        params: traced parameters (SPEC §4), differentiable.
+        params: traced parameters (docs/method.md §4), differentiable.
         temps: temperatures of the relaxation.
         obs: the state seen at t.
         memory: L_tet^{t−Δt}, ψ_cmd^{t−Δt}, last valid e_UH.
@@ -290,350 +479,51 @@ def soft_plan_step(
     Returns:
         (SoftPlan, the memory for the next step).
     """
-    obstacles = obs.obstacles
-    usv_xy = obs.usv_position[:2]
-    length_prev = memory.tether_length
-    dtype = obs.usv_position.dtype
-
-    # Algorithm 1, steps 1 and 5: LOS, separation, domains, soft risk set.
-    v_nom, heading_nom, _ = los_nominal(
-        obs.usv_position, obs.hrov_position, obs.route_direction, params
-    )
-    distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
-    e_uh, d_xy = separation(obs.usv_position, obs.hrov_position, memory.separation_dir)
-    r_disc = planner_radius(config, params, obs, length_prev)
-    r0, a, b, sd0 = obstacle_frames(obstacles, usv_xy)
-    risk_logit, active = soft_risk(
-        config, params, temps, obstacles, usv_xy, sd0, r_disc
-    )
-
-    def clearance(v):
-        return velocity_clearance(config, params, obstacles, r0, a, b, sd0, r_disc, v)
-
-    # Step 3: P(v_nom ∈ V_forb).
-    log_ok_nom = log_not_forbidden(config, temps, clearance(v_nom), risk_logit, active)
-    p_nom = -jnp.expm1(log_ok_nom)
-
-    # Tether rule (eq. tether_update) as a mixture; c_xy with L_ava = released length.
-    enabled = config.planner == "tta-vo"
-    released = released_length(length_prev, params, dt)
-    if enabled:
-        trigger = jax.nn.sigmoid(
-            (distance_3d - params.release_threshold * length_prev) / temps.release
-        )
-        p_release = p_nom * trigger
-        # R_rec needs L_prev > L0; continuous there (the recovered length is L0).
-        recovered = jnp.where(
-            length_prev > params.tether_length_nominal,
-            recovered_length(
-                length_prev, params, dt, distance_3d, config.recovery_guard
-            ),
-            length_prev,
-        )
-        new_length = (
-            p_release * released
-            + (1.0 - p_nom) * recovered
-            + (p_nom - p_release) * length_prev
-        )
-    else:
-        p_release = jnp.zeros((), dtype)
-        new_length = length_prev
-    height = jnp.abs(obs.usv_position[2] - obs.hrov_position[2])
-    c_xy = separation_rate_limit(released, height, d_xy, dt)
-
+    pre = soft_prelude(config, params, temps, obs, memory, dt)
+    p_nom, p_release = pre.p_nom, pre.p_release
     # Step 4: candidate grid on the heading window, soft V_pre, V_tet, selection.
-    headings = candidate_headings(config, params, heading_nom)
-    index, admissible_h, overflow = heading_window(
-        config, params, headings, memory.heading_cmd
+    velocities, _, admissible_h, overflow = window_candidates(
+        config, params, pre.heading_nom, memory.heading_cmd
     )
-    velocities = candidate_velocities(headings[index], candidate_speeds(config, params))
-    clear = clearance(velocities)  # (n_c, n_u, N)
-    log_pre = log_not_forbidden(config, temps, clear, risk_logit, active)
+    clear = soft_clearance(config, params, obs, pre, velocities)  # (n_c, n_u, N)
+    log_pre = log_not_forbidden(config, temps, clear, pre.risk_logit, pre.active)
     admissible = jnp.broadcast_to(admissible_h[:, None], log_pre.shape)
     log_pre = jnp.where(admissible, log_pre, -jnp.inf)
-    excess = tether_excess(velocities, e_uh, obs.hrov_velocity, c_xy)
-    log_pt = log_pre - jax.nn.softplus(excess / temps.tether)
-    cost = selection_cost(params, velocities, v_nom, obs.usv_velocity)
+    excess = tether_excess(velocities, pre.separation_dir, obs.hrov_velocity, pre.c_xy)
+    cost = selection_cost(params, velocities, pre.v_nom, obs.usv_velocity)
     weight_sum = params.weight_tracking + params.weight_smoothness + params.weight_speed
-    cost_scale = temps.cost * weight_sum
-    # Softmin of J/(Σw) + κ·(−log s): infeasibility is priced, so it outweighs any
-    # cost saving as the temperatures go to 0 (module docstring).
-    price = FEASIBILITY_PRICE / temps.cost
-    v_pre, _ = soft_select(price * log_pre - cost / cost_scale, velocities)
-    none_pre = jnp.exp(log_none(log_pre))  # E_pre: V_pre = ∅
+    moving, p_empty = soft_selection(
+        config, temps, velocities, log_pre, excess, cost, weight_sum, p_release
+    )
+    v_emergency, p_stop_given_empty = soft_emergency(
+        config,
+        temps,
+        clear,
+        pre.risk_logit,
+        pre.active,
+        admissible,
+        cost,
+        weight_sum,
+        velocities,
+    )
 
-    if enabled:
-        v_pt, _ = soft_select(price * log_pt - cost / cost_scale, velocities)
-        none_pt = jnp.exp(log_none(log_pt))  # E_pt: V_pre ∩ V_tet = ∅
-    else:
-        v_pt, none_pt = v_pre, none_pre
-    w_pre = (1.0 - p_release) * (1.0 - none_pre)  # kept tether, V_pre ≠ ∅
-    w_pt = p_release * (1.0 - none_pt)  # released, V_pre ∩ V_tet ≠ ∅
-    moving = w_pre * v_pre + w_pt * v_pt
-    if enabled and config.tether_constraint == "soft":
-        soft_cost = cost + SOFT_TETHER_WEIGHT * jnp.maximum(excess, 0.0)
-        v_soft, _ = soft_select(price * log_pre - soft_cost / cost_scale, velocities)
-        w_soft = p_release * jnp.maximum(none_pt - none_pre, 0.0)
-        moving = moving + w_soft * v_soft
-        p_empty = none_pre
-    else:
-        p_empty = (1.0 - p_release) * none_pre + p_release * none_pt
-
-    # Emergency command (eq. select, third case; SPEC §3 ``emergency``).
-    if config.emergency == "max-clearance":
-        # Soft min over the risk set: out-of-risk slots are pushed NO_RISK_CLEARANCE
-        # away (continuous in ρ; the hard min over I_risk as ρ → 0/1), plus a
-        # sentinel row for an empty risk set.
-        tau = temps.clearance
-        rho = jnp.where(active, jax.nn.sigmoid(risk_logit), 0.0)
-        shifted = clear + NO_RISK_CLEARANCE * (1.0 - rho)
-        sentinel = jnp.full(clear.shape[:-1] + (1,), NO_RISK_CLEARANCE, dtype)
-        shifted = jnp.concatenate([shifted, sentinel], axis=-1)
-        worst = -tau * jax.nn.logsumexp(-shifted / tau, axis=-1)  # (n_c, n_u)
-        score = (worst - MAX_CLEARANCE_TIE_WEIGHT * cost / weight_sum) / tau
-        v_emergency, any_admissible = soft_select(
-            jnp.where(admissible, score, -jnp.inf), velocities
-        )
-        p_stop_given_empty = jnp.where(any_admissible, 0.0, 1.0)
-    else:
-        v_emergency = jnp.zeros(2, dtype)
-        p_stop_given_empty = jnp.ones((), dtype)
-
-    evasive = moving + p_empty * v_emergency
-    v_cmd = (1.0 - p_nom) * v_nom + p_nom * evasive
+    v_cmd = (1.0 - p_nom) * pre.v_nom + p_nom * (moving + p_empty * v_emergency)
     p_stop = p_nom * p_empty * p_stop_given_empty
     direction = v_cmd + p_stop * unit(memory.heading_cmd)  # 1 m/s × P_stop
-    heading_cmd = safe_heading(direction, memory.heading_cmd)
-    speed_cmd = safe_norm(v_cmd)
-
+    heading_cmd = command_heading(direction, memory.heading_cmd)
     plan = SoftPlan(
         velocity_cmd=v_cmd,
         heading_cmd=heading_cmd,
-        speed_cmd=speed_cmd,
-        tether_length=new_length,
-        velocity_nom=v_nom,
+        speed_cmd=safe_norm(v_cmd),
+        tether_length=pre.tether_length,
+        velocity_nom=pre.v_nom,
         p_forbidden_nom=p_nom,
         p_release=p_release,
         p_emergency=p_nom * p_empty,
-        r_disc=r_disc,
-        risk=jnp.where(active, jax.nn.sigmoid(risk_logit), 0.0),
-        d_xy=d_xy,
-        distance_3d=distance_3d,
+        r_disc=pre.r_disc,
+        risk=jnp.where(pre.active, jax.nn.sigmoid(pre.risk_logit), 0.0),
+        d_xy=pre.d_xy,
+        distance_3d=pre.distance_3d,
         window_overflow=overflow,
     )
-    return plan, PlannerMemory(new_length, heading_cmd, e_uh)
-
-
-# --------------------------------------------------------------------------------------
-# The differentiable rollout and the tuning objective.
-
-
-@dataclasses.dataclass(frozen=True)
-class Objective:
-    """Weights and scales of the tuning objective (static, hashable).
-
-    Per scenario, with time means ⟨·⟩ over the K steps and softplus penalties
-    p_s(x) = s·softplus(−x/s) (≈ −x for x ≪ −s, ≈ 0 for x ≫ s):
-
-        J = tracking·⟨(d_xy − tracking_target)²⟩           [m²]
-          + tether·⟨p_s(m_tet)⟩                              [m]
-          + domain·⟨Σ_i p_s(d_bd,i)⟩                         [m], active vessels
-          + hull·⟨Σ_i p_s(hull_i)⟩                           [m], sd − r_hull
-          + smoothness·⟨‖v_cmd,k − v_cmd,k−1‖²⟩/Δt²          [(m/s²)²]
-
-    ``tracking_target`` is a fixed 1 m (the paper's d_ref), not the tuned
-    ``tracking_distance``, so that tuning d_ref cannot move the target.
-
-    Attributes:
-        tracking, tether, domain, hull, smoothness: term weights (units above⁻¹).
-        penalty_scale: m, s of the softplus penalties.
-        tracking_target: m.
-    """
-
-    tracking: float = 0.02
-    tether: float = 1.0
-    domain: float = 1.0
-    hull: float = 2.0
-    smoothness: float = 0.1
-    penalty_scale: float = 0.5
-    tracking_target: float = 1.0
-
-    def replace(self, **changes: Any) -> Objective:
-        return dataclasses.replace(self, **changes)
-
-
-TERMS = ("tracking", "tether", "domain", "hull", "smoothness")
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class SoftCarry:
-    usv: UsvState
-    memory: PlannerMemory
-    v_prev: jax.Array  # (2,) m/s, last command
-    sums: jax.Array  # (5,) running sums of the TERMS
-    m_tet_min: jax.Array  # () m
-    d_bd_min: jax.Array  # () m
-    emergency: jax.Array  # () Σ p_emergency
-    overflow: jax.Array  # () int32 steps with a too small heading window
-
-
-def _penalty(x: jax.Array, scale: float) -> jax.Array:
-    return scale * jax.nn.softplus(-x / scale)
-
-
-def soft_rollout(
-    config: Config,
-    params: Params,
-    temps: Temperatures,
-    scenario: Scenario,
-    n_steps: int,
-    model: str = "kinematic",
-    objective: Objective = Objective(),
-    record: bool = False,
-) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Closed loop with :func:`soft_plan_step`, one scenario; differentiable.
-
-    The step is wrapped in ``jax.checkpoint``: reverse mode stores one carry per step
-    and recomputes the step's candidate grid, so memory stays bounded over thousands
-    of steps. Vmap over scenarios outside (:func:`batch_objective`).
-
-    Args:
-        config: static options (size ``window_headings`` with ``rollout.windowed``).
-        params, temps: traced.
-        scenario: one encounter (``encounters.generate`` or ``scenarios.build``).
-        n_steps: static K.
-        model: static USV model.
-        objective: static weights.
-        record: static; also return the per-step ``trajectory`` (a dict of (K, …)
-            arrays: p_usv, v_cmd, L_tet, p_forbidden_nom, p_release, p_emergency,
-            d_xy, m_tet, d_bd) in the diagnostics.
-
-    Returns:
-        (objective J (), diagnostics: the five weighted TERMS, m_tet_min, d_bd_min,
-        emergency (expected emergency steps), window_overflow_steps).
-    """
-    dt = scenario.dt
-    dtype = scenario.usv_position.dtype
-    route_dir = first_route_direction(scenario)
-    heading0 = jnp.arctan2(route_dir[1], route_dir[0])
-    usv0 = UsvState(
-        scenario.usv_position, jnp.zeros(2, dtype), heading0, jnp.zeros((), dtype)
-    )
-    s = objective.penalty_scale
-    inf = jnp.asarray(jnp.inf, dtype)
-    carry0 = SoftCarry(
-        usv=usv0,
-        memory=PlannerMemory.initial(params, route_dir),
-        v_prev=jnp.zeros(2, dtype),
-        sums=jnp.zeros(len(TERMS), dtype),
-        m_tet_min=inf,
-        d_bd_min=inf,
-        emergency=jnp.zeros((), dtype),
-        overflow=jnp.zeros((), jnp.int32),
-    )
-
-    @jax.checkpoint
-    def step(carry: SoftCarry, k: jax.Array) -> tuple[SoftCarry, Any]:
-        t = k.astype(dtype) * dt
-        obs, true_obs = observe(scenario, carry.usv, t, k)
-        plan, memory = soft_plan_step(config, params, temps, obs, carry.memory, dt)
-        if config.planner == "basic-vo":
-            r_tether = tether_radius(config, params, obs, carry.memory.tether_length)
-        else:
-            r_tether = plan.r_disc
-        m = step_metrics(
-            obs.usv_position[:2],
-            true_obs,
-            r_tether,
-            params.hull_radius,
-            plan.tether_length,
-            plan.distance_3d,
-            plan.d_xy,
-        )
-        act = true_obs.active
-        # Inactive slots hold +inf; replace before the penalty (finite gradients).
-        d_bd = jnp.where(act, m.d_bd, 1e3)
-        hull = jnp.where(act, m.hull, 1e3)
-        dv = plan.velocity_cmd - carry.v_prev
-        terms = jnp.stack(
-            [
-                (m.d_xy - objective.tracking_target) ** 2,
-                _penalty(m.m_tet, s),
-                jnp.sum(jnp.where(act, _penalty(d_bd, s), 0.0)),
-                jnp.sum(jnp.where(act, _penalty(hull, s), 0.0)),
-                jnp.where(k > 0, jnp.sum(dv * dv), 0.0) / (dt * dt),
-            ]
-        )
-        usv = usv_step(model, carry.usv, plan.speed_cmd, plan.heading_cmd, scenario)
-        rec = None
-        if record:
-            rec = {
-                "p_usv": obs.usv_position,
-                "v_cmd": plan.velocity_cmd,
-                "L_tet": plan.tether_length,
-                "p_forbidden_nom": plan.p_forbidden_nom,
-                "p_release": plan.p_release,
-                "p_emergency": plan.p_emergency,
-                "d_xy": m.d_xy,
-                "m_tet": m.m_tet,
-                "d_bd": m.d_bd,
-            }
-        return (
-            SoftCarry(
-                usv=usv,
-                memory=memory,
-                v_prev=plan.velocity_cmd,
-                sums=carry.sums + terms,
-                m_tet_min=jnp.minimum(carry.m_tet_min, m.m_tet),
-                d_bd_min=jnp.minimum(carry.d_bd_min, jnp.min(m.d_bd)),
-                emergency=carry.emergency + plan.p_emergency,
-                overflow=carry.overflow + plan.window_overflow.astype(jnp.int32),
-            ),
-            rec,
-        )
-
-    carry, traj = jax.lax.scan(step, carry0, jnp.arange(n_steps))
-    weights = jnp.asarray(
-        [
-            objective.tracking,
-            objective.tether,
-            objective.domain,
-            objective.hull,
-            objective.smoothness,
-        ],
-        dtype,
-    )
-    weighted = weights * carry.sums / n_steps
-    info = {name: weighted[i] for i, name in enumerate(TERMS)}
-    info.update(
-        m_tet_min=carry.m_tet_min,
-        d_bd_min=carry.d_bd_min,
-        emergency=carry.emergency,
-        window_overflow_steps=carry.overflow,
-    )
-    if record:
-        info["trajectory"] = traj
-    return jnp.sum(weighted), info
-
-
-@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model", "objective"))
-def batch_objective(
-    config: Config,
-    params: Params,
-    temps: Temperatures,
-    scenarios: Scenario,
-    n_steps: int,
-    model: str = "kinematic",
-    objective: Objective = Objective(),
-) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Mean soft objective over a batch of scenarios (one shared parameter point).
-
-    Returns:
-        (mean J (), per-scenario diagnostics with leading axis B).
-    """
-    run = functools.partial(
-        soft_rollout, config, n_steps=n_steps, model=model, objective=objective
-    )
-    values, info = jax.vmap(run, in_axes=(None, None, 0))(params, temps, scenarios)
-    return jnp.mean(values), info
+    return plan, PlannerMemory(pre.tether_length, heading_cmd, pre.separation_dir)

@@ -1,6 +1,7 @@
 """Tether length management and the release velocity constraint (paper §III-A).
 
-eq. tether_update (release / recovery), eq. tether_velocity (V_tet), SPEC §3.4-§3.5.
+eq. tether_update (release / recovery), eq. tether_velocity (V_tet), docs/method.md §3,
+steps 4-5.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def separation(
 ) -> tuple[jax.Array, jax.Array]:
     """e_UH^t (2,) from the HROV to the USV, and d_UH,xy () m.
 
-    The previous valid direction is used when d_UH,xy = 0 (SPEC §3.5).
+    The previous valid direction is used when d_UH,xy = 0 (docs/method.md §3, step 5).
     """
     delta = jnp.asarray(usv_position)[:2] - jnp.asarray(hrov_position)[:2]
     d_xy = safe_norm(delta)

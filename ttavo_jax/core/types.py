@@ -1,11 +1,13 @@
-"""Data model: static configuration, traced parameters, traced state (SPEC §3-§4).
+"""Data model: static configuration, traced parameters, traced state.
 
-Three kinds of input are kept apart (STYLE.md):
+docs/method.md §3-§4.
+
+Three kinds of input are kept apart (docs/design.md, "Data model"):
 
 * :class:`Config` — static options that change array shapes or code paths (grid sizes,
   planner variant, extensions). Hashable; passed to ``jax.jit`` as a static argument.
-* :class:`Params` — every numeric parameter of SPEC §4 as an array leaf, so a batch of
-  parameter points can be vmapped over and gradients taken through them.
+* :class:`Params` — every numeric parameter of docs/method.md §4 as an array leaf, so a
+  batch of parameter points can be vmapped over and gradients taken through them.
 * :class:`Obstacles`, :class:`Observation`, :class:`PlannerMemory` — traced state.
 """
 
@@ -33,7 +35,7 @@ def _static(**kw: Any) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """Static planner configuration (SPEC §3-§4 ``static`` keys plus extensions).
+    """Static planner configuration: static keys and extensions (docs/method.md §3-4).
 
     Attributes:
         heading_samples: N_ψ, headings on the starboard fan.
@@ -48,9 +50,10 @@ class Config:
             the horizon end-point of each VO segment (VO accuracy setting; error
             < 1e-3 m, see ``geometry.ellipse_foot``).
         vo_margin: m, candidates whose clearance is ≤ this are forbidden. Inside
-            SPEC §2's tolerance band [−1e-4, 0.05] m; absorbs the end-point distance's
-            round-off so that no decision outside the band is wrong.
-        risk_screening, emergency, tether_constraint, recovery_guard: SPEC §3
+            the tolerance band of docs/method.md §2 [−1e-4, 0.05] m; absorbs the
+            end-point distance's round-off so that no decision outside the band is
+            wrong.
+        risk_screening, emergency, tether_constraint, recovery_guard: docs/method.md §3
             extensions; the defaults are the paper's method.
         window_headings: None evaluates the whole fan (``plan_step``'s full forbidden
             mask); an int evaluates only that many admissible headings (exact when it
@@ -105,7 +108,8 @@ class Config:
         return dataclasses.replace(self, **changes)
 
 
-# Keys of SPEC §4 that are static (they change shapes or code paths): they live in Config.
+# Keys of docs/method.md §4 that are static (they change shapes or code paths): they
+# live in Config.
 STATIC_KEYS = (
     "heading_samples",
     "speed_samples",
@@ -122,7 +126,7 @@ STATIC_KEYS = (
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Params:
-    """Traced parameters, SPEC §4 names and defaults (SI units; ``_deg`` in degrees).
+    """Traced parameters: names, defaults of docs/method.md §4 (SI; ``_deg``: degrees).
 
     Every field is an array leaf: vmap over a stacked ``Params`` for sweeps, take
     ``jax.grad`` with respect to it for tuning.
@@ -152,7 +156,7 @@ class Params:
 
     @classmethod
     def create(cls, dtype: Any = None, **values: Any) -> Params:
-        """Paper defaults (SPEC §4) overridden by ``values``, as arrays of ``dtype``."""
+        """Paper defaults (docs/method.md §4) overridden by ``values``, of ``dtype``."""
         unknown = set(values) - set(PARAM_KEYS)
         if unknown:
             raise KeyError(f"unknown parameter(s): {sorted(unknown)}")
@@ -161,7 +165,7 @@ class Params:
         return cls(**{k: jnp.asarray(v, dtype) for k, v in merged.items()})
 
     def to_dict(self) -> dict[str, float]:
-        """Scalar parameters as Python floats, keyed as in SPEC §4."""
+        """Scalar parameters as Python floats, keyed as in docs/method.md §4."""
         return {k: float(getattr(self, k)) for k in PARAM_KEYS}
 
     def replace(self, **changes: Any) -> Params:
@@ -174,7 +178,7 @@ PARAM_KEYS = tuple(f.name for f in dataclasses.fields(Params))
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Obstacles:
-    """Obstacle vessels in N fixed slots (SPEC §5: pad with ``active = False``).
+    """Obstacle vessels in N fixed slots (docs/method.md §5; padding is inactive).
 
     Attributes:
         position: (N, 3) m, waterline reference point.
@@ -224,7 +228,8 @@ class PlannerMemory:
     Attributes:
         tether_length: () m, L_tet^{t−Δt}.
         heading_cmd: () rad, ψ_cmd^{t−Δt}.
-        separation_dir: (2,) last valid e_UH (SPEC §3.5; initially −route direction).
+        separation_dir: (2,) last valid e_UH (docs/method.md §3, step 5; initially
+            −route direction).
     """
 
     tether_length: jax.Array
@@ -233,7 +238,7 @@ class PlannerMemory:
 
     @classmethod
     def initial(cls, params: Params, route_direction: jax.Array) -> PlannerMemory:
-        """SPEC §4: L = L0, ψ_cmd_prev = route direction, e_UH = −route direction."""
+        """docs/method.md §4: L = L0, ψ_cmd_prev = route dir, e_UH = −route dir."""
         route_direction = jnp.asarray(route_direction)
         return cls(
             tether_length=jnp.asarray(params.tether_length_nominal),
@@ -284,7 +289,9 @@ MODELS = ("kinematic", "first-order")
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Scenario:
-    """One encounter, all traced (SPEC §5, §7): initial state, route, obstacles.
+    """One encounter, all traced: initial state, route, obstacles.
+
+    docs/method.md §5, docs/files.md.
 
     Attributes:
         dt: () s, planning and integration period Δt.

@@ -1,4 +1,7 @@
-"""Vehicle motion over one Δt (SPEC §5): USV models, HROV route following, obstacles."""
+"""Vehicle motion over one Δt: USV models, HROV route following, obstacles.
+
+docs/method.md §5.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Finite-horizon velocity obstacle against D_obs ⊕ B(r_disc) (eq. vo, SPEC §2).
+"""Finite-horizon velocity obstacle against D_obs ⊕ B(r_disc).
+
+Eq. vo, docs/method.md §2.
 
 A candidate v is forbidden by obstacle i iff the relative segment
 r(τ) = r0 + τ(v − v_obs), τ ∈ [0, T_h], comes within r_disc of the ellipse D_obs. The
@@ -14,9 +16,9 @@ except for one point–ellipse distance at the horizon end-point:
   end-point: τ = 0 (one distance per obstacle) or τ = T_h (Newton, one per candidate).
 
 A candidate is marked forbidden when its clearance is ≤ ``Config.vo_margin`` (0.01 m),
-inside the SPEC §2 band, so the end-point's Newton round-off cannot flip a decision
-outside the band. If r0 is already inside D̄ every candidate is forbidden (the τ = 0
-term).
+inside the band of docs/method.md §2, so the end-point's Newton round-off cannot flip a
+decision outside the band. If r0 is already inside D̄ every candidate is forbidden (the
+τ = 0 term).
 """
 
 from __future__ import annotations
@@ -139,7 +141,7 @@ def segment_clearance(
 def candidate_headings(
     config: Config, params: Params, heading_nom: ArrayLike
 ) -> jax.Array:
-    """(n_h,) rad, ψ_j = ψ_nom − j·Δψ_res (SPEC §3.2).
+    """(n_h,) rad, ψ_j = ψ_nom − j·Δψ_res (docs/method.md §3, step 2).
 
     j = 0..N_ψ−1 (starboard), or j = −(N_ψ−1)..N_ψ−1 (``heading_side="both"``).
     """
@@ -152,7 +154,7 @@ def candidate_headings(
 
 
 def candidate_speeds(config: Config, params: Params) -> jax.Array:
-    """(n_u,) m/s, u_k = linspace(u_min, u_max, N_u) (SPEC §3.2)."""
+    """(n_u,) m/s, u_k = linspace(u_min, u_max, N_u) (docs/method.md §3, step 2)."""
     dtype = jnp.result_type(params.speed_min)
     if config.speed_samples > 1:
         frac = jnp.linspace(0.0, 1.0, config.speed_samples, dtype=dtype)
@@ -169,7 +171,7 @@ def candidate_velocities(headings: ArrayLike, speeds: ArrayLike) -> jax.Array:
 def candidate_grid(
     config: Config, params: Params, heading_nom: ArrayLike
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Candidate headings (n_h,) rad, speeds (n_u,) m/s, velocities (n_h, n_u, 2) m/s."""
+    """Candidate headings (n_h,) rad, speeds (n_u,) m/s, velocities (n_h, n_u, 2)."""
     headings = candidate_headings(config, params, heading_nom)
     speeds = candidate_speeds(config, params)
     return headings, speeds, candidate_velocities(headings, speeds)
@@ -178,7 +180,7 @@ def candidate_grid(
 def obstacle_frames(
     obstacles: Obstacles, usv_xy: ArrayLike, iterations: int = 8
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Per obstacle: r0 in its frame (N, 2), semi-axes a, b (N,), sd(p_USV, D_obs) (N,)."""
+    """Per obstacle: r0 in its frame (N, 2), semi-axes a, b (N,), sd(p_USV, D_obs)."""
     a, b = obstacle_semi_axes(obstacles.length, obstacles.beam)
     r0 = to_body(jnp.asarray(usv_xy) - obstacles.position[:, :2], obstacles.heading)
     sd0 = ellipse_signed_distance(r0, a, b, iterations)
@@ -193,7 +195,7 @@ def risk_set(
     sd0: ArrayLike,
     r_disc: ArrayLike,
 ) -> jax.Array:
-    """(N,) bool, I_risk (SPEC §2; ``risk_screening`` extension of §3)."""
+    """(N,) bool, I_risk (docs/method.md §2; ``risk_screening`` extension of §3)."""
     if config.risk_screening == "center":
         dist = safe_norm(obstacles.position[:, :2] - jnp.asarray(usv_xy))
         near = dist < params.risk_distance

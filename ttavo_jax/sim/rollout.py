@@ -1,7 +1,8 @@
-"""Closed-loop simulation as ``lax.scan`` over time (SPEC §5).
+"""Closed-loop simulation as ``lax.scan`` over time (docs/method.md §5).
 
 Each step k (t_k = kΔt): the planner sees the state at t_k, then the USV, the HROV and
-the obstacles move by Δt.
+the obstacles move by Δt; the step is ``loop.closed_loop_step``, shared with the soft
+rollout, with the hard planner of :func:`batch_planner` passed in.
 
 The engine runs a batch of B scenarios, each with its own parameter point, and splits
 each planner step in two (``planner.prelude`` / ``planner.evade``): the cheap prelude
@@ -21,22 +22,19 @@ import jax
 import jax.numpy as jnp
 
 from ttavo_jax.core.geometry import unit
-from ttavo_jax.core.metrics import RunMetrics, step_metrics
-from ttavo_jax.core.planner import evade, finish, prelude, tether_radius, window_size
-from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory, Scenario
-from ttavo_jax.core.vehicles import (
-    UsvState,
-    first_route_direction,
-    hrov_at,
-    obstacles_at,
-    usv_step,
-)
+from ttavo_jax.core.loop import LoopStep, PlanFn, closed_loop_step, initial_state
+from ttavo_jax.core.metrics import RunMetrics
+from ttavo_jax.core.planner import Prelude, evade, finish, prelude, window_size
+from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
+from ttavo_jax.core.vehicles import UsvState
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
-    """Recorded steps, K along the leading axis; names as the SPEC §7 ``.npz`` file.
+    """Recorded steps, K along the leading axis; names as in the trajectory file.
+
+    The file format is in docs/files.md.
 
     Index k is the state the planner saw at step k, and its decision.
     """
@@ -77,35 +75,38 @@ class Carry:
 
 
 def initial_carry(params: Params, scenario: Scenario) -> Carry:
-    """USV at rest heading along the route; planner memory per SPEC §4."""
-    route_dir = first_route_direction(scenario)
-    dtype = scenario.usv_position.dtype
-    heading = jnp.arctan2(route_dir[1], route_dir[0])
-    usv = UsvState(
-        scenario.usv_position, jnp.zeros(2, dtype), heading, jnp.zeros((), dtype)
-    )
-    memory = PlannerMemory.initial(params, route_dir)
+    """USV at rest heading along the route (``loop.initial_state``), empty metrics."""
+    usv, memory = initial_state(params, scenario)
     n = scenario.obstacles.length.shape[0]
-    return Carry(usv, memory, RunMetrics.empty(n, dtype))
+    return Carry(usv, memory, RunMetrics.empty(n, scenario.usv_position.dtype))
 
 
-def observe(scenario: Scenario, usv: UsvState, t: jax.Array, k: jax.Array):
-    """True obstacles at t, and the planner's observation (with obstacle noise)."""
-    hrov_p, hrov_v, route_dir = hrov_at(scenario, t)
-    true_obs = obstacles_at(scenario.obstacles, t)
-    key = jax.random.fold_in(jax.random.wrap_key_data(scenario.noise_key), k)
-    shape = true_obs.position.shape[:-1] + (4,)
-    noise = jax.random.normal(key, shape, usv.position.dtype)
-    sigma_p, sigma_v = scenario.obstacle_noise[0], scenario.obstacle_noise[1]
-    seen_xy = true_obs.position[:, :2] + sigma_p * noise[:, :2]
-    seen_position = jnp.concatenate([seen_xy, true_obs.position[:, 2:]], axis=-1)
-    seen = dataclasses.replace(
-        true_obs,
-        position=seen_position,
-        velocity=true_obs.velocity + sigma_v * noise[:, 2:],
-    )
-    obs = Observation(usv.position, usv.velocity, hrov_p, hrov_v, route_dir, seen)
-    return obs, true_obs
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class BatchPlan:
+    """The hard planner's decisions for a batch of B scenarios (leading axis B).
+
+    Attributes:
+        pre: the :class:`planner.Prelude` of every scenario.
+        velocity_cmd: (B, 2) m/s; heading_cmd: (B,) rad; speed_cmd: (B,) m/s.
+        mode: (B,) int32.
+        pre_empty: (B,) bool, V_pre empty (False where v_nom was safe).
+        window_overflow: (B,) bool.
+    """
+
+    pre: Prelude
+    velocity_cmd: jax.Array
+    heading_cmd: jax.Array
+    speed_cmd: jax.Array
+    mode: jax.Array
+    pre_empty: jax.Array
+    window_overflow: jax.Array
+
+    # What ``loop.closed_loop_step`` reads of a plan.
+    tether_length = property(lambda self: self.pre.tether_length)
+    distance_3d = property(lambda self: self.pre.distance_3d)
+    d_xy = property(lambda self: self.pre.d_xy)
+    r_disc = property(lambda self: self.pre.r_disc)
 
 
 def _take(tree, index):
@@ -150,6 +151,62 @@ def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
     return jax.lax.fori_loop(0, rounds, body, init)
 
 
+def batch_planner(
+    config: Config, params: Params, dt: jax.Array, capacity: int
+) -> PlanFn:
+    """The hard planner over a batch, as ``loop.closed_loop_step``'s ``plan_fn``.
+
+    Prelude for every scenario, the candidate grid only for those whose v_nom is
+    forbidden (:func:`_compacted_evasion`), then ``planner.finish``.
+    """
+    prelude_b = jax.vmap(functools.partial(prelude, config))
+
+    def plan(obs, memory: PlannerMemory) -> tuple[BatchPlan, PlannerMemory]:
+        pre = prelude_b(params, obs, memory, dt)
+        ev_v, has_choice, pre_empty, overflow = _compacted_evasion(
+            config, params, obs, memory, pre, capacity
+        )
+        v_cmd, heading_cmd, speed_cmd, mode, next_memory = jax.vmap(finish)(
+            pre, ev_v, has_choice, memory
+        )
+        out = BatchPlan(pre, v_cmd, heading_cmd, speed_cmd, mode, pre_empty, overflow)
+        return out, next_memory
+
+    return plan
+
+
+def _record(step: LoopStep) -> Trajectory:
+    """The :class:`Trajectory` row of one batched closed-loop step (B, …)."""
+    obs, true_obs, plan, m = step.obs, step.true_obs, step.plan, step.metrics
+    return Trajectory(
+        t=step.t,
+        p_usv=obs.usv_position,
+        v_usv=obs.usv_velocity,
+        p_hrov=obs.hrov_position,
+        v_hrov=obs.hrov_velocity,
+        route_dir=obs.route_direction,
+        p_obs=true_obs.position,
+        v_obs=true_obs.velocity,
+        p_obs_seen=obs.obstacles.position,
+        v_obs_seen=obs.obstacles.velocity,
+        psi_obs=true_obs.heading,
+        v_nom=plan.pre.v_nom,
+        v_cmd=plan.velocity_cmd,
+        psi_cmd=plan.heading_cmd,
+        mode=plan.mode,
+        release=plan.pre.release,
+        L_tet=plan.tether_length,
+        r_disc=plan.r_disc,
+        r_tether=step.r_tether,
+        d_bd=m.d_bd,
+        hull=m.hull,
+        m_tet=m.m_tet,
+        d_xy=m.d_xy,
+        in_risk=plan.pre.in_risk,
+        pre_empty=plan.pre_empty,
+    )
+
+
 @functools.partial(
     jax.jit, static_argnames=("config", "n_steps", "model", "record", "capacity")
 )
@@ -163,70 +220,23 @@ def _rollout_batch(
     capacity: int,
 ):
     dt = scenario.dt  # (B,)
-    prelude_b = jax.vmap(functools.partial(prelude, config))
-    observe_b = jax.vmap(observe, in_axes=(0, 0, 0, None))
+    plan = batch_planner(config, params, dt, capacity)
 
     def step(carry: Carry, k: jax.Array):
-        t = k.astype(dt.dtype) * dt
-        obs, true_obs = observe_b(scenario, carry.usv, t, k)
-        pre = prelude_b(params, obs, carry.memory, dt)
-        ev_v, has_choice, pre_empty, overflow = _compacted_evasion(
-            config, params, obs, carry.memory, pre, capacity
+        now = closed_loop_step(
+            plan, config, params, scenario, carry.usv, carry.memory, k, model, True
         )
-        v_cmd, heading_cmd, speed_cmd, mode, memory = jax.vmap(finish)(
-            pre, ev_v, has_choice, carry.memory
-        )
-        if config.planner == "basic-vo":
-            r_tether = jax.vmap(functools.partial(tether_radius, config))(
-                params, obs, carry.memory.tether_length
-            )
-        else:
-            r_tether = pre.r_disc
-        m = jax.vmap(step_metrics)(
-            obs.usv_position[:, :2],
-            true_obs,
-            r_tether,
-            params.hull_radius,
-            pre.tether_length,
-            pre.distance_3d,
-            pre.d_xy,
-        )
+        p = now.plan
         metrics = jax.vmap(RunMetrics.update)(
-            carry.metrics, m, pre.tether_length, pre.release, mode, dt, overflow
+            carry.metrics,
+            now.metrics,
+            p.tether_length,
+            p.pre.release,
+            p.mode,
+            dt,
+            p.window_overflow,
         )
-        usv = jax.vmap(functools.partial(usv_step, model))(
-            carry.usv, speed_cmd, heading_cmd, scenario
-        )
-        rec = None
-        if record:
-            rec = Trajectory(
-                t=t,
-                p_usv=obs.usv_position,
-                v_usv=obs.usv_velocity,
-                p_hrov=obs.hrov_position,
-                v_hrov=obs.hrov_velocity,
-                route_dir=obs.route_direction,
-                p_obs=true_obs.position,
-                v_obs=true_obs.velocity,
-                p_obs_seen=obs.obstacles.position,
-                v_obs_seen=obs.obstacles.velocity,
-                psi_obs=true_obs.heading,
-                v_nom=pre.v_nom,
-                v_cmd=v_cmd,
-                psi_cmd=heading_cmd,
-                mode=mode,
-                release=pre.release,
-                L_tet=pre.tether_length,
-                r_disc=pre.r_disc,
-                r_tether=r_tether,
-                d_bd=m.d_bd,
-                hull=m.hull,
-                m_tet=m.m_tet,
-                d_xy=m.d_xy,
-                in_risk=pre.in_risk,
-                pre_empty=pre_empty,
-            )
-        return Carry(usv, memory, metrics), rec
+        return Carry(now.usv, now.memory, metrics), (_record(now) if record else None)
 
     carry0 = jax.vmap(initial_carry)(params, scenario)
     carry, traj = jax.lax.scan(step, carry0, jnp.arange(n_steps))
