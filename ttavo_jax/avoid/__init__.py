@@ -1,0 +1,1 @@
+"""Avoidability: certificates (safe references) and proofs (docs/avoidability.md)."""
