@@ -31,7 +31,7 @@ from collections.abc import Mapping
 from importlib import resources
 from typing import Any
 
-from ttavo_jax.config import kit
+from ttavo_jax.config import imazu, kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.params import check_param, check_params
 from ttavo_jax.core.types import MODELS, PLANNERS
@@ -321,14 +321,15 @@ def builtin_scenarios() -> list[str]:
     """Names of the built-in scenarios, sorted (e.g. ``["paper"]``).
 
     These are the files of ``ttavo_jax/config/defaults`` with a ``[scenario]`` table
-    (the default sweep and tune files there are not scenarios).
+    (the default sweep and tune files there are not scenarios) and Imazu's 22
+    situations ``imazu-01`` … ``imazu-22`` (:mod:`ttavo_jax.config.imazu`).
     """
     names = []
     for entry in _defaults().iterdir():
         if entry.name.endswith(".toml"):
             if "scenario" in tomllib.loads(entry.read_text(encoding="utf-8")):
                 names.append(entry.name[: -len(".toml")])
-    return sorted(names)
+    return sorted(names + imazu.names())
 
 
 def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> ScenarioSpec:
@@ -340,10 +341,16 @@ def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> Scena
     label = BUILTIN_PREFIX + name
     known = builtin_scenarios()
     if name not in known:
+        files = [k for k in known if imazu.number(k) is None]
         raise ConfigError(
-            label, "(file)", f"no such built-in scenario (have: {', '.join(known)})"
+            label, "(file)", f"no such built-in scenario (have: {', '.join(files)}, "
+            f"{imazu.names()[0]} … {imazu.names()[-1]})"
         )
-    text = default_text(f"{name}.toml")
+    n = imazu.number(name)
+    if n is None:
+        text = default_text(f"{name}.toml")
+    else:
+        text = dumps_scenario(imazu.situation_spec(n))
     return parse_scenario(kit.loads_toml(text, label), label, max_obstacles)
 
 
