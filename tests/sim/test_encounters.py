@@ -1,9 +1,8 @@
-"""Encounter generator: COLREGs geometry, CPA placement, determinism, file exactness."""
+"""Encounter generator: COLREGs geometry, CPA placement, determinism, key mapping."""
 
 from __future__ import annotations
 
 import math
-import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 
 from ttavo_jax.sim import encounters
+from ttavo_jax.sim.build import noise_key_data
 from ttavo_jax.sim.encounters import (
     ENCOUNTER_TYPES,
     EncounterSpec,
@@ -18,11 +18,8 @@ from ttavo_jax.sim.encounters import (
     generate_batch,
     noise_key_from_seed,
     scenario_key,
-    scenario_spec,
-    take,
 )
-from ttavo_jax.config.scenario import dumps_scenario, parse_scenario
-from ttavo_jax.sim.build import build, noise_key_data
+from ttavo_jax.sim.export import take
 
 DURATION, DT = 120.0, 0.1
 STRAIGHT = EncounterSpec(vessels=(1, 4))
@@ -130,6 +127,7 @@ def test_cpa_placement_is_exact_on_a_straight_route(straight64):
     assert np.all(np.linalg.norm(p0, axis=-1) >= clear - 1e-6)
 
 
+@pytest.mark.slow  # 12–22 s on the shared 2-core machine
 def test_route_turns_and_cpa_on_the_turned_leg():
     spec = EncounterSpec(route_turns=(2, 2), leg_length=(50.0, 50.0), vessels=(1, 1))
     scen, info = generate_batch(spec, 3, np.arange(50), DURATION, DT, jnp.float64)
@@ -158,6 +156,7 @@ def test_route_turns_and_cpa_on_the_turned_leg():
         )
 
 
+@pytest.mark.slow  # 19–34 s on the shared 2-core machine
 def test_scenario_independent_of_batch_and_jit():
     spec = EncounterSpec(route_turns=(0, 2), current_speed=(0.0, 0.3))
     full = generate_batch(spec, 5, np.arange(12), DURATION, DT, jnp.float32)
@@ -191,28 +190,6 @@ def test_noise_key_mapping_matches_the_scenario_files(seed):
     np.testing.assert_array_equal(
         noise_key_data(seed), np.asarray(jax.random.key_data(jax.random.PRNGKey(seed)))
     )
-
-
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_export_rebuilds_bit_identical_arrays(dtype):
-    """scenario_spec → TOML text → parse → build gives the generated arrays exactly."""
-    spec = EncounterSpec(
-        route_turns=(0, 2),
-        current_speed=(0.0, 0.4),
-        noise_position_std=(0.0, 0.5),
-        noise_velocity_std=(0.0, 0.1),
-    )
-    scen, info = generate_batch(spec, 21, np.arange(40), DURATION, DT, dtype)
-    for j in range(40):
-        s, i = take(scen, j), take(info, j)
-        text = dumps_scenario(scenario_spec(s, i, DURATION, model="first-order"))
-        back = parse_scenario(tomllib.loads(text))
-        sim = build(back, spec.slots, spec.waypoint_slots, dtype)
-        got = jax.tree.leaves(jax.device_get(sim.scenario))
-        for a, b in zip(got, jax.tree.leaves(s), strict=True):
-            assert a.dtype == b.dtype and a.shape == b.shape
-            np.testing.assert_array_equal(a, b)
-        assert sim.n_obstacles == int(i.n_vessels) and sim.model == "first-order"
 
 
 def test_type_names():

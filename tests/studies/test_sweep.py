@@ -72,7 +72,7 @@ def test_one_compilation_per_static_combination(tmp_path):
     assert len(chunks) == 8 + 3
     # A run of the batch equals the same run alone (rollout of one scenario), here
     # for a point whose own heading window is narrower than its group's.
-    from ttavo_jax.sim.encounters import take
+    from ttavo_jax.sim.export import take
     from ttavo_jax.sim.rollout import rollout
 
     for j, s in [(2, 4)]:

@@ -1,18 +1,20 @@
 """Randomised COLREGs encounters for Monte-Carlo sweeps (one scenario per PRNG key).
 
-:func:`generate` draws ONE scenario from a ``jax.random`` key; batch it with
-``jax.vmap`` over keys (:func:`generate_batch`). Scenario ``i`` of a sweep with seed
-``s`` always uses ``fold_in(key(s), i)``, so it does not depend on the sweep size.
+:func:`generate` draws ONE scenario from a ``jax.random`` key; :func:`generate_batch`
+vmaps it over keys. Scenario ``i`` of a sweep with seed ``s`` uses
+``fold_in(key(s), i)``, so it does not depend on the sweep size; a redraw (attempt
+a > 0, ``[generator] exclude_unavoidable``) uses ``fold_in(fold_in(key(s), i), a)``.
 
 What is drawn (ranges in :class:`EncounterSpec`, all uniform):
 
-* the HROV route: it starts at the origin at ``hrov_depth`` and heads along +x at
-  ``hrov_speed``; ``route_turns`` legs of ``leg_length`` each turn by
-  ``turn_angle_deg``; the last leg is long enough for the whole run. The USV starts at
-  the origin at rest (as in the paper's scenario).
-* 1..N vessels (fixed N = ``vessels[1]`` slots, the rest inactive), each with an
-  encounter type relative to the route direction at its CPA time (COLREGs terms, seen
-  from the USV–HROV pair):
+* the HROV route (:func:`_route`): it starts at the origin at ``hrov_depth`` and heads
+  along +x at ``hrov_speed``; ``route_turns`` legs of ``leg_length`` each turn by
+  ``turn_angle_deg``; the last leg lasts the whole run. The USV starts at the origin at
+  rest (as in the paper's scenario).
+* 1..N vessels (:func:`_vessel_draws`; N = ``vessels[1]`` slots, the rest inactive),
+  each with an encounter type relative to the route direction at its CPA time
+  (COLREGs terms, seen from the USV–HROV pair), length L, beam B = L / ``beam_ratio``
+  and draft D:
 
   ========================  ==================================  ===================
   type                      vessel course − route course        speed key
@@ -24,24 +26,20 @@ What is drawn (ranges in :class:`EncounterSpec`, all uniform):
   ``overtaken``             0° ± spread (it overtakes the pair)  ``speed_overtaken``
   ========================  ==================================  ===================
 
-  with length L, beam B = L / ``beam_ratio`` and draft D.
-* CPA-targeted placement: each vessel passes at centre distance ``|miss|`` from the
-  pair's nominal track (the HROV's planned horizontal position p_nom(t)) at time
-  t_cpa. With w = v_obs − v_nom(t_cpa) and n̂ ⊥ w pointing to the route's port side,
-  the vessel is at p_nom(t_cpa) + miss·n̂ at t_cpa, hence at
-  p_obs(0) = p_nom(t_cpa) + miss·n̂ − t_cpa·v_obs initially. ``miss > 0``: the vessel
-  passes on the pair's port side. t_cpa is raised where needed so that the vessel
-  starts at least ``start_distance`` + √3L/2 from the pair (straight-route estimate).
-  With route turns between 0 and t_cpa the placement is exact only for the leg at
-  t_cpa (the relative motion is piecewise linear).
-* an optional constant current (speed ``current_speed``, uniform direction) and
+* CPA-targeted placement (:func:`_place`): each vessel passes at centre distance
+  ``|miss|`` from the pair's nominal track p_nom(t) (the HROV's planned horizontal
+  position) at time t_cpa. With w = v_obs − v_nom(t_cpa) and n̂ ⊥ w on the route's
+  port side, p_obs(0) = p_nom(t_cpa) + miss·n̂ − t_cpa·v_obs (``miss > 0``: port
+  side). t_cpa is raised where needed so that the vessel starts at least
+  ``start_distance`` + √3L/2 from the pair (straight-route estimate); with route
+  turns before t_cpa the placement is exact only for the leg at t_cpa.
+* an optional constant current (``current_speed``, uniform direction) and
   obstacle-state noise seen by the planner only (std ``noise_position_std`` m,
-  ``noise_velocity_std`` m/s; its key comes from an integer seed, see
-  :func:`noise_key_from_seed`).
+  ``noise_velocity_std`` m/s; key from an integer seed, :func:`noise_key_from_seed`).
 
 Obstacle headings are drawn in degrees and converted exactly as the scenario-file
-builder does (:func:`ttavo_jax.sim.build.build`), so an exported encounter rebuilds
-into bit-identical arrays.
+builder does (:func:`ttavo_jax.sim.build.build`), so an exported encounter
+(:func:`ttavo_jax.sim.export.scenario_spec`) rebuilds into bit-identical arrays.
 """
 
 from __future__ import annotations
@@ -56,8 +54,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.core.geometry import SQRT3, safe_norm, unit
-from ttavo_jax.sim.spec import USV_MODEL_DEFAULTS, ObstacleSpec, ScenarioSpec
 from ttavo_jax.core.types import Obstacles, Scenario
+from ttavo_jax.sim.spec import USV_MODEL_DEFAULTS
 
 ENCOUNTER_TYPES = (
     "head-on",
@@ -260,6 +258,128 @@ def _nominal(route, heading, cum, speed, t):
     return position, speed * direction, heading[idx]
 
 
+# Speed-range keys of ENCOUNTER_TYPES, in order.
+_SPEED_KEYS = ("head_on", "crossing", "crossing", "overtaking", "overtaken")
+
+
+def _uniform_draws(spec: EncounterSpec, key: jax.Array, dtype):
+    """The scenario's uniform draws: scalars (7,), route (2·(R−1)+1,), vessels (9, N).
+
+    Few random calls (each one is a threefry block in the compiled program); also
+    returns the uint32 noise seed.
+    """
+    k_scalar, k_route, k_vessel, k_seed = jax.random.split(key, 4)
+    u0 = jax.random.uniform(k_scalar, (7,), dtype)
+    ur = jax.random.uniform(k_route, (2 * (spec.waypoint_slots - 1) + 1,), dtype)
+    uv = jax.random.uniform(k_vessel, (9, spec.slots), dtype)
+    noise_seed = jax.random.bits(k_seed, (), jnp.uint32)
+    return u0, ur, uv, noise_seed
+
+
+def _environment(spec: EncounterSpec, u0: jax.Array):
+    """Current (2,) m/s and planner noise std (2,) [m, m/s] from draws u0[2:6]."""
+    current_speed = _scale(u0[2], spec.current_speed)
+    current_dir = _scale(u0[3], (0.0, 2 * math.pi))
+    # Exact zeros without a current (no −0.0, which a scenario file cannot hold).
+    current = jnp.where(current_speed > 0, current_speed * unit(current_dir), 0.0)
+    noise_std = jnp.stack(
+        [_scale(u0[4], spec.noise_position_std), _scale(u0[5], spec.noise_velocity_std)]
+    )
+    return current, noise_std
+
+
+def _vessel_draws(spec: EncounterSpec, uv: jax.Array, dtype) -> dict[str, jax.Array]:
+    """Per-slot vessel draws from uv (9, N): type, L, B, D (m), speed (m/s), course
+    relative to the route (deg), signed miss distance (m), drawn CPA time (s); all (N,).
+    """
+    allowed = jnp.asarray([ENCOUNTER_TYPES.index(t) for t in spec.encounter])
+    kind = allowed[_integers(uv[0], (0, len(spec.encounter) - 1))]
+    length = _scale(uv[1], spec.length)
+    bounds = [getattr(spec, f"speed_{k}") for k in _SPEED_KEYS]
+    speed_lo = jnp.asarray([b[0] for b in bounds], dtype)[kind]
+    speed_hi = jnp.asarray([b[1] for b in bounds], dtype)[kind]
+    spread = spec.course_spread_deg * (2 * uv[5] - 1)
+    crossing = _scale(uv[5], spec.crossing_course_deg)
+    course_rel = jnp.select(
+        [kind == HEAD_ON, kind == CROSSING_STARBOARD, kind == CROSSING_PORT],
+        [180.0 + spread, crossing, -crossing],
+        spread,
+    ).astype(dtype)
+    side = jnp.where(uv[6] < 0.5, 1.0, -1.0).astype(dtype)
+    return {
+        "kind": kind,
+        "length": length,
+        "beam": length / _scale(uv[2], spec.beam_ratio),
+        "draft": _scale(uv[3], spec.draft),
+        "speed": speed_lo + (speed_hi - speed_lo) * uv[4],
+        "course_rel": course_rel,
+        "miss": side * _scale(uv[7], spec.miss_distance),
+        "t_draw": _scale(uv[8], spec.cpa_time),
+    }
+
+
+def _port_normal(w, w_safe, w_ok, route_course):
+    """(2,) unit normal to the relative velocity w (norm ``w_safe`` where ``w_ok``),
+    on the route's port side (the route's port normal where w ≈ 0)."""
+    n_hat = jnp.where(w_ok, jnp.stack([-w[1], w[0]]) / w_safe, 0.0)
+    route_dir = unit(route_course)
+    n_hat = jnp.where(w_ok, n_hat, jnp.stack([-route_dir[1], route_dir[0]]))
+    port = route_dir[0] * n_hat[1] - route_dir[1] * n_hat[0]
+    return jnp.where(port < 0, -n_hat, n_hat)
+
+
+def _place(spec: EncounterSpec, track, course_rel_i, speed_i, miss_i, t_i, length_i):
+    """CPA-targeted placement of ONE vessel (module docstring).
+
+    ``track``: (route, leg headings, cumulative lengths, HROV speed) of
+    :func:`_nominal`. Returns the heading (deg), the initial horizontal position
+    (2,) m and the CPA time used (s).
+    """
+    # The route course at the drawn CPA time fixes the vessel's course.
+    _, _, route_course = _nominal(*track, t_i)
+    heading_deg = jnp.rad2deg(route_course) + course_rel_i
+    heading_deg = jnp.remainder(heading_deg + 180.0, 360.0) - 180.0
+    heading = jnp.deg2rad(heading_deg)  # as sim.build.build converts it
+    velocity = speed_i * unit(heading)
+    _, v_nom, _ = _nominal(*track, t_i)
+    w = velocity - v_nom
+    w_norm = safe_norm(w)
+    w_ok = w_norm > 1e-6
+    w_safe = jnp.where(w_ok, w_norm, 1.0)
+    n_hat = _port_normal(w, w_safe, w_ok, route_course)
+    # Start outside start_distance (+ the domain's half-length) of the pair.
+    clear = spec.start_distance + SQRT3 * length_i / 2
+    t_min = jnp.sqrt(jnp.maximum(clear**2 - miss_i**2, 0.0)) / w_safe
+    t_cpa = jnp.maximum(t_i, t_min)
+    p_nom, _, _ = _nominal(*track, t_cpa)
+    p0 = p_nom + miss_i * n_hat - t_cpa * velocity
+    return heading_deg, p0, t_cpa
+
+
+def _obstacles(v: dict[str, jax.Array], p0, heading_deg, active, dtype) -> Obstacles:
+    """(N,) obstacle slots from the vessel draws ``v``, padded where inactive."""
+    n = active.shape[0]
+    position = jnp.concatenate([p0, jnp.zeros((n, 1), dtype)], axis=-1)
+    position = jnp.where(active[:, None], position, jnp.asarray(PAD_POSITION, dtype))
+    speed = _masked(active, v["speed"], 0.0)
+    heading = jnp.deg2rad(heading_deg)
+    velocity = speed[:, None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
+    return Obstacles(
+        position=position,
+        velocity=velocity,
+        heading=heading,
+        length=_masked(active, v["length"], PAD_DIMS[0]),
+        beam=_masked(active, v["beam"], PAD_DIMS[1]),
+        draft=_masked(active, v["draft"], PAD_DIMS[2]),
+        active=active,
+    )
+
+
+def _masked(active, x, fill):
+    """x where the slot is active, else ``fill`` (in x's dtype)."""
+    return jnp.where(active, x, jnp.asarray(fill, x.dtype))
+
+
 def generate(
     spec: EncounterSpec,
     key: jax.Array,
@@ -281,123 +401,23 @@ def generate(
         route slots, EncounterInfo).
     """
     dtype = dtype or jnp.result_type(float)
-    n = spec.slots
-    # Few random calls (each one is a threefry block in the compiled program).
-    k_scalar, k_route, k_vessel, k_seed = jax.random.split(key, 4)
-    u0 = jax.random.uniform(k_scalar, (7,), dtype)
-    ur = jax.random.uniform(k_route, (2 * (spec.waypoint_slots - 1) + 1,), dtype)
-    uv = jax.random.uniform(k_vessel, (9, n), dtype)
-    noise_seed = jax.random.bits(k_seed, (), jnp.uint32)
-
-    # HROV, route, environment.
+    u0, ur, uv, noise_seed = _uniform_draws(spec, key, dtype)
     depth = _scale(u0[0], spec.hrov_depth)
     hrov_speed = _scale(u0[1], spec.hrov_speed)
     route, route_count, leg_heading, cum, n_turns = _route(
         spec, ur, jnp.asarray(duration, dtype), hrov_speed, dtype
     )
-    current_speed = _scale(u0[2], spec.current_speed)
-    current_dir = _scale(u0[3], (0.0, 2 * math.pi))
-    # Exact zeros without a current (no −0.0, which a scenario file cannot hold).
-    current = jnp.where(current_speed > 0, current_speed * unit(current_dir), 0.0)
-    noise_std = jnp.stack(
-        [_scale(u0[4], spec.noise_position_std), _scale(u0[5], spec.noise_velocity_std)]
-    )
-
-    # Vessels.
+    current, noise_std = _environment(spec, u0)
     n_vessels = _integers(u0[6], spec.vessels)
-    active = jnp.arange(n) < n_vessels
-    allowed = jnp.asarray([ENCOUNTER_TYPES.index(t) for t in spec.encounter])
-    kind = allowed[_integers(uv[0], (0, len(spec.encounter) - 1))]
-    length = _scale(uv[1], spec.length)
-    beam = length / _scale(uv[2], spec.beam_ratio)
-    draft = _scale(uv[3], spec.draft)
-    speed_lo = jnp.asarray(
-        [
-            spec.speed_head_on[0],
-            spec.speed_crossing[0],
-            spec.speed_crossing[0],
-            spec.speed_overtaking[0],
-            spec.speed_overtaken[0],
-        ],
-        dtype,
-    )[kind]
-    speed_hi = jnp.asarray(
-        [
-            spec.speed_head_on[1],
-            spec.speed_crossing[1],
-            spec.speed_crossing[1],
-            spec.speed_overtaking[1],
-            spec.speed_overtaken[1],
-        ],
-        dtype,
-    )[kind]
-    speed = speed_lo + (speed_hi - speed_lo) * uv[4]
-    spread = spec.course_spread_deg * (2 * uv[5] - 1)
-    crossing = _scale(uv[5], spec.crossing_course_deg)
-    course_rel = jnp.select(
-        [kind == HEAD_ON, kind == CROSSING_STARBOARD, kind == CROSSING_PORT],
-        [180.0 + spread, crossing, -crossing],
-        spread,
-    ).astype(dtype)
-    side = jnp.where(uv[6] < 0.5, 1.0, -1.0).astype(dtype)
-    miss = side * _scale(uv[7], spec.miss_distance)
-    t_draw = _scale(uv[8], spec.cpa_time)
-
-    def place(course_rel_i, speed_i, miss_i, t_i, length_i):
-        # The route course at the drawn CPA time fixes the vessel's course.
-        _, _, route_course = _nominal(route, leg_heading, cum, hrov_speed, t_i)
-        heading_deg = jnp.rad2deg(route_course) + course_rel_i
-        heading_deg = jnp.remainder(heading_deg + 180.0, 360.0) - 180.0
-        heading = jnp.deg2rad(heading_deg)  # as sim.build.build converts it
-        velocity = speed_i * unit(heading)
-        _, v_nom, _ = _nominal(route, leg_heading, cum, hrov_speed, t_i)
-        w = velocity - v_nom
-        w_norm = safe_norm(w)
-        w_ok = w_norm > 1e-6
-        n_hat = jnp.where(
-            w_ok, jnp.stack([-w[1], w[0]]) / jnp.where(w_ok, w_norm, 1.0), 0.0
-        )
-        route_dir = unit(route_course)
-        n_hat = jnp.where(w_ok, n_hat, jnp.stack([-route_dir[1], route_dir[0]]))
-        port = route_dir[0] * n_hat[1] - route_dir[1] * n_hat[0]
-        n_hat = jnp.where(port < 0, -n_hat, n_hat)
-        # Start outside start_distance (+ the domain's half-length) of the pair.
-        clear = spec.start_distance + SQRT3 * length_i / 2
-        t_min = jnp.sqrt(jnp.maximum(clear**2 - miss_i**2, 0.0)) / jnp.where(
-            w_ok, w_norm, 1.0
-        )
-        t_cpa = jnp.maximum(t_i, t_min)
-        p_nom, _, _ = _nominal(route, leg_heading, cum, hrov_speed, t_cpa)
-        p0 = p_nom + miss_i * n_hat - t_cpa * velocity
-        return heading_deg, heading, velocity, p0, t_cpa
-
-    heading_deg, heading, velocity, p0, t_cpa = jax.vmap(place)(
-        course_rel, speed, miss, t_draw, length
+    active = jnp.arange(spec.slots) < n_vessels
+    v = _vessel_draws(spec, uv, dtype)
+    place = functools.partial(_place, spec, (route, leg_heading, cum, hrov_speed))
+    heading_deg, p0, t_cpa = jax.vmap(place)(
+        v["course_rel"], v["speed"], v["miss"], v["t_draw"], v["length"]
     )
-
-    pad_pos = jnp.asarray(PAD_POSITION, dtype)
-    position = jnp.concatenate([p0, jnp.zeros((n, 1), dtype)], axis=-1)
-    position = jnp.where(active[:, None], position, pad_pos)
-
-    def masked(x, fill):
-        return jnp.where(active, x, jnp.asarray(fill, x.dtype))
-
-    heading_deg = masked(heading_deg, 0.0)
-    speed = masked(speed, 0.0)
-    heading = jnp.deg2rad(heading_deg)
-    velocity = speed[:, None] * jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
-    obstacles = Obstacles(
-        position=position,
-        velocity=velocity,
-        heading=heading,
-        length=masked(length, PAD_DIMS[0]),
-        beam=masked(beam, PAD_DIMS[1]),
-        draft=masked(draft, PAD_DIMS[2]),
-        active=active,
-    )
-    hrov_position = jnp.stack(
-        [jnp.zeros((), dtype), jnp.zeros((), dtype), -depth]
-    ).astype(dtype)
+    heading_deg = _masked(active, heading_deg, 0.0)
+    obstacles = _obstacles(v, p0, heading_deg, active, dtype)
+    hrov_position = jnp.stack([jnp.zeros((), dtype), jnp.zeros((), dtype), -depth])
     scenario = Scenario(
         dt=jnp.asarray(dt, dtype),
         usv_position=jnp.zeros(3, dtype),
@@ -413,17 +433,18 @@ def generate(
         heading_time_constant=jnp.asarray(spec.heading_time_constant, dtype),
         yaw_rate_max=jnp.asarray(spec.yaw_rate_max, dtype),
     )
+    nan = functools.partial(_masked, active, fill=jnp.nan)
     info = EncounterInfo(
         n_vessels=n_vessels.astype(jnp.int32),
-        vessel_type=jnp.where(active, kind, -1).astype(jnp.int32),
-        length=masked(length, jnp.nan),
-        beam=masked(beam, jnp.nan),
-        draft=masked(draft, jnp.nan),
-        speed=masked(speed, jnp.nan),
-        heading_deg=masked(heading_deg, jnp.nan),
-        course_rel_deg=masked(course_rel, jnp.nan),
-        miss_distance=masked(miss, jnp.nan),
-        cpa_time=masked(t_cpa, jnp.nan),
+        vessel_type=jnp.where(active, v["kind"], -1).astype(jnp.int32),
+        length=nan(v["length"]),
+        beam=nan(v["beam"]),
+        draft=nan(v["draft"]),
+        speed=nan(v["speed"]),
+        heading_deg=nan(heading_deg),
+        course_rel_deg=nan(v["course_rel"]),
+        miss_distance=nan(v["miss"]),
+        cpa_time=nan(t_cpa),
         route_turns=n_turns.astype(jnp.int32),
         hrov_depth=depth,
         hrov_speed=hrov_speed,
@@ -476,58 +497,3 @@ def _generate_batch(spec, seed, indices, attempts, duration, dt, dtype):
 def type_names(vessel_type: Any) -> list[str]:
     """Encounter type names of integer codes (−1 → empty string)."""
     return [ENCOUNTER_TYPES[int(t)] if t >= 0 else "" for t in np.ravel(vessel_type)]
-
-
-def scenario_spec(
-    scenario: Scenario,
-    info: EncounterInfo,
-    duration: float,
-    planner: str = "tta-vo",
-    model: str = "kinematic",
-    params: dict[str, Any] | None = None,
-) -> ScenarioSpec:
-    """The scenario file of ONE generated encounter (host arrays, no batch axis).
-
-    Floats are written as the float64 value of each stored number, so
-    :func:`ttavo_jax.sim.build.build` of the file reproduces the arrays exactly (in
-    the same dtype); only the padding of unused obstacle and route slots may differ,
-    and it does not change any result.
-    """
-    n = int(info.n_vessels)
-    obs = scenario.obstacles
-    obstacles = tuple(
-        ObstacleSpec(
-            length=float(obs.length[i]),
-            beam=float(obs.beam[i]),
-            draft=float(obs.draft[i]),
-            speed=float(info.speed[i]),
-            heading_deg=float(info.heading_deg[i]),
-            position=tuple(float(x) for x in obs.position[i]),
-        )
-        for i in range(n)
-    )
-    route = np.asarray(scenario.route)[: int(scenario.route_count)]
-    return ScenarioSpec(
-        duration=float(duration),
-        dt=float(scenario.dt),
-        usv_position=tuple(float(x) for x in scenario.usv_position),
-        hrov_position=tuple(float(x) for x in scenario.hrov_position),
-        route=tuple((float(x), float(y)) for x, y in route),
-        hrov_speed=float(scenario.hrov_speed),
-        obstacles=obstacles,
-        planner=planner,
-        model=model,
-        params=dict(params or {}),
-        current=tuple(float(c) for c in scenario.current),
-        surge_time_constant=float(scenario.surge_time_constant),
-        heading_time_constant=float(scenario.heading_time_constant),
-        yaw_rate_max=float(scenario.yaw_rate_max),
-        noise_position_std=float(scenario.obstacle_noise[0]),
-        noise_velocity_std=float(scenario.obstacle_noise[1]),
-        noise_seed=int(info.noise_seed),
-    )
-
-
-def take(tree: Any, index: int) -> Any:
-    """Element ``index`` of a batched host pytree."""
-    return jax.tree.map(lambda x: x[index], tree)

@@ -44,7 +44,7 @@ from ttavo_jax.config.sweep import Sweep, check_memory
 from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.core.types import Config, Params
 from ttavo_jax.runtime import provenance
-from ttavo_jax.sim import encounters, sharding
+from ttavo_jax.sim import encounters, export, sharding
 from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.studies import chunks as store
 from ttavo_jax.studies import report
@@ -86,6 +86,11 @@ def generate_scenarios(sweep: Sweep, indices: Any = None):
     proven unavoidable are redrawn (:func:`sweep_avoid.generate_avoidable`)."""
     if indices is None:
         indices = np.arange(sweep.scenarios)
+    if sweep.situations:  # fixed encounters instead of the generator's
+        from ttavo_jax.studies.sets import situation_batch
+
+        with x64(sweep):
+            return situation_batch(sweep, indices)
     if sweep.exclude_unavoidable:
         from ttavo_jax.studies.sweep_avoid import generate_avoidable
 
@@ -437,9 +442,9 @@ def export_scenario(sweep: Sweep, index: int, point: int = 0) -> str:
         )
     scen, info = generate_scenarios(sweep, [index])
     p = sweep.points[point]
-    spec = encounters.scenario_spec(
-        encounters.take(scen, 0),
-        encounters.take(info, 0),
+    spec = export.scenario_spec(
+        export.take(scen, 0),
+        export.take(info, 0),
         sweep.duration,
         planner=p.setting["planner"],
         model=p.model,
