@@ -1,6 +1,6 @@
 """Independent float64 NumPy references for the planner kernels (tests only).
 
-Written from SPEC.md §2-§3 and the paper's equations. This module never imports
+Written from docs/method.md §2–§3 and the paper's equations. This module never imports
 ``ttavo_jax``: the tests compare the JAX kernels with code that shares none of their
 algorithms:
 
@@ -25,13 +25,13 @@ from collections.abc import Callable
 import numpy as np
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-DEGENERATE_MINOR = 1e-6  # m, SPEC §2: b = c = ε when L ≤ d
+DEGENERATE_MINOR = 1e-6  # m, docs/method.md §2: b = c = ε when L ≤ d
 SQRT3 = np.sqrt(3.0)
 
 
 # --------------------------------------------------------------------------- angles
 def wrap(angle: np.ndarray) -> np.ndarray:
-    """Map to (−π, π] (SPEC §1): α − 2π·⌈(α − π)/2π⌉."""
+    """Map to (−π, π] (docs/method.md §1): α − 2π·⌈(α − π)/2π⌉."""
     angle = np.asarray(angle, float)
     return angle - 2.0 * np.pi * np.ceil((angle - np.pi) / (2.0 * np.pi))
 
@@ -200,7 +200,8 @@ def segment_clearance(
     iterations: int = 50,
     chunk: int = 16384,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact VO clearance min_{τ∈[0,T_h]} dist(r0 + τw, D_obs) − r_disc (SPEC §2).
+    """Exact VO clearance min_{τ∈[0,T_h]} dist(r0 + τw, D_obs) − r_disc (§2 of
+    docs/method.md).
 
     ``dist`` is the point-to-set distance (0 inside D_obs). It is convex in τ (distance
     to a convex set along an affine path), so a τ grid plus golden-section refinement
@@ -257,8 +258,9 @@ def segment_clearance(
 def spheroid(p_usv, p_hrov, length) -> dict[str, np.ndarray]:
     """Tether ellipsoid (eq. tether_ellipse / tether_quad), leading axes vectorised.
 
-    a = L/2, b = c = ½√(L² − d²); L ≤ d: a = d/2, b = ε (SPEC §2). b is floored at ε
-    so that L → d⁺ is continuous. d = 0: axis −z (a sphere, any axis will do).
+    a = L/2, b = c = ½√(L² − d²); L ≤ d: a = d/2, b = ε (docs/method.md §2). b is
+    floored at ε so that L → d⁺ is continuous. d = 0: axis −z (a sphere, any axis
+    will do).
     A = R diag(a⁻², b⁻², b⁻²) Rᵀ with an explicit right-handed basis R = [e_a e_b e_c].
     """
     p_u = np.asarray(p_usv, float)
@@ -365,7 +367,7 @@ def cross_section(sph: dict, usv_xy, depth) -> dict[str, np.ndarray]:
 
 
 def section_points(sec: dict, theta: np.ndarray) -> np.ndarray:
-    """(…, n_θ, 2) boundary points m + s₁cos θ e₁ + s₂ sin θ e₂ (SPEC §2)."""
+    """(…, n_θ, 2) boundary points m + s₁cos θ e₁ + s₂ sin θ e₂ (docs/method.md §2)."""
     c, s = np.cos(theta), np.sin(theta)
     return (
         sec["center"][..., None, :]
@@ -496,7 +498,10 @@ def separation_direction(p_usv, p_hrov, previous):
 
 
 def c_xy(l_ava, height, d_xy, dt):
-    """Allowed horizontal separation rate (eq. tether_velocity; SPEC §3.5 clamp)."""
+    """Allowed horizontal separation rate (eq. tether_velocity).
+
+    With the clamp of docs/method.md §3, step 5.
+    """
     return (np.sqrt(np.maximum(l_ava**2 - height**2, 0.0)) - d_xy) / dt
 
 
@@ -521,7 +526,10 @@ def los_nominal(p_usv, p_hrov, route_dir, u0, k_d, d_ref, u_min, u_max):
 
 
 def candidate_grid(heading_nom, n_psi, res_deg, u_min, u_max, n_u, side="starboard"):
-    """SPEC §3.2 candidate headings (n_h,), speeds (n_u,), velocities (n_h, n_u, 2)."""
+    """Candidate headings (n_h,), speeds (n_u,), velocities (n_h, n_u, 2).
+
+    docs/method.md §3, step 2.
+    """
     if side == "starboard":
         j = np.arange(n_psi)
     else:
