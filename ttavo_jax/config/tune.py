@@ -331,6 +331,13 @@ def _start_point(
         file,
     )
     point = sweep.points[0]
+    if point.setting["planner"] == "rh-search":
+        raise ConfigError(
+            file,
+            "params.planner",
+            "rh-search has no differentiable relaxation: vary its parameters "
+            "with a sweep",
+        )
     if "model" in params_table:
         raise ConfigError(file, "params.model", "set the model in [tune] model")
     return {

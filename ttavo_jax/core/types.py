@@ -19,7 +19,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-PLANNERS = ("tta-vo", "planar-vo", "basic-vo")
+PLANNERS = ("tta-vo", "planar-vo", "basic-vo", "rh-search")
 HEADING_SIDES = ("starboard", "both")
 ENVELOPE_MODES = ("sampled", "exact")
 RISK_SCREENINGS = ("center", "domain")
@@ -43,7 +43,8 @@ class Config:
         depth_layers: N_z ≥ 2 depth layers over each obstacle's draft.
         boundary_samples: N_θ boundary samples per cross-section.
         heading_side: ``"starboard"`` (paper) or ``"both"`` (symmetric fan, 2N_ψ−1).
-        planner: ``"tta-vo"`` | ``"planar-vo"`` | ``"basic-vo"``.
+        planner: ``"tta-vo"`` | ``"planar-vo"`` | ``"basic-vo"`` | ``"rh-search"``
+            (the receding-horizon maneuver search of ``core/rh_search.py``).
         envelope_mode: ``"sampled"`` (paper: max over the N_θ samples) or ``"exact"``
             (true maximum over each boundary ellipse; never smaller).
         vo_newton_iterations, vo_bisections: steps of the point–ellipse distance at
@@ -153,6 +154,12 @@ class Params:
     heading_step_max: jax.Array = 0.1  # Δψ_max, rad
     hull_radius: jax.Array = 1.5  # r_hull, m (metrics only)
     weight_speed: jax.Array = 0.0  # w3 (extension; paper: 0)
+    # rh-search only (core/rh_search.py, docs/rh_search.md); unused by the VO planners.
+    replan_period: jax.Array = 1.0  # s, time between maneuver searches
+    rh_horizon: jax.Array = 60.0  # s, prediction horizon (60 coarse steps)
+    rh_margin_cap: jax.Array = 5.0  # m, predicted margins above this tie
+    rh_tracking_gain: jax.Array = 0.5  # 1/s, target-tracking gain
+    rh_switch_cost: jax.Array = 1.0  # m, cost of leaving the current maneuver
 
     @classmethod
     def create(cls, dtype: Any = None, **values: Any) -> Params:

@@ -25,6 +25,7 @@ from ttavo_jax.core.geometry import unit
 from ttavo_jax.core.loop import LoopStep, PlanFn, closed_loop_step, initial_state
 from ttavo_jax.core.metrics import RunMetrics
 from ttavo_jax.core.planner import Prelude, evade, finish, prelude, window_size
+from ttavo_jax.core.rh_search import RhMemory, rh_batch_planner
 from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
 from ttavo_jax.core.vehicles import UsvState
 
@@ -74,9 +75,14 @@ class Carry:
     metrics: RunMetrics
 
 
-def initial_carry(params: Params, scenario: Scenario) -> Carry:
-    """USV at rest heading along the route (``loop.initial_state``), empty metrics."""
+def initial_carry(params: Params, scenario: Scenario, rh_search: bool = False) -> Carry:
+    """USV at rest heading along the route (``loop.initial_state``), empty metrics.
+
+    ``rh_search`` (static): the planner memory is ``rh_search.RhMemory``.
+    """
     usv, memory = initial_state(params, scenario)
+    if rh_search:
+        memory = RhMemory.initial(params, -memory.separation_dir)
     n = scenario.obstacles.length.shape[0]
     return Carry(usv, memory, RunMetrics.empty(n, scenario.usv_position.dtype))
 
@@ -220,7 +226,11 @@ def _rollout_batch(
     capacity: int,
 ):
     dt = scenario.dt  # (B,)
-    plan = batch_planner(config, params, dt, capacity)
+    rh = config.planner == "rh-search"
+    if rh:
+        plan = rh_batch_planner(config, params, dt)
+    else:
+        plan = batch_planner(config, params, dt, capacity)
 
     def step(carry: Carry, k: jax.Array):
         now = closed_loop_step(
@@ -238,7 +248,7 @@ def _rollout_batch(
         )
         return Carry(now.usv, now.memory, metrics), (_record(now) if record else None)
 
-    carry0 = jax.vmap(initial_carry)(params, scenario)
+    carry0 = jax.vmap(functools.partial(initial_carry, rh_search=rh))(params, scenario)
     carry, traj = jax.lax.scan(step, carry0, jnp.arange(n_steps))
     if record:
         traj = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj)

@@ -1,0 +1,130 @@
+"""The rh-search planner (core/rh_search.py, docs/rh_search.md).
+
+* Limits on random states: speed ≤ speed_max, the tether command within the release
+  and recovery rates over Δt and ≤ L_max (≥ L0 once L_prev ≥ L0), with and without a
+  re-plan at the step.
+* It never reads the true future: its plan_fn receives only the Observation and its
+  memory; two scenarios whose HROV routes differ only after a later waypoint (same
+  observations until the HROV reaches it) give the same commands bit for bit.
+* The tether schedule of a maneuver keeps the rates and reaches d_UH + slack.
+* Safe in the paper scenario (slow).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import make_state, random_states
+
+from ttavo_jax.config.scenario import paper_scenario
+from ttavo_jax.core import rh_search
+from ttavo_jax.core.rh_search import RhMemory, rh_batch_planner, rh_plan, tether_plan
+from ttavo_jax.core.types import Config, Observation, Params
+from ttavo_jax.sim.build import build
+from ttavo_jax.sim.rollout import rollout
+
+CONFIG = Config(planner="rh-search", boundary_samples=36, depth_layers=4)
+DT = 0.1
+
+
+def _memory(state, rng, n, replan: bool) -> RhMemory:
+    _, base = make_state(state)
+    return RhMemory(
+        tether_length=base.tether_length,
+        heading_cmd=base.heading_cmd,
+        separation_dir=base.separation_dir,
+        offset=jnp.asarray(rng.uniform(-40, 40, (n, 2))),
+        anchor=jnp.asarray(rng.uniform(-20, 20, (n, 2))),
+        anchored=jnp.asarray((rng.random(n) < 0.3).astype(float)),
+        since_replan=jnp.full(n, 5.0 if replan else 0.2),
+    )
+
+
+@pytest.mark.parametrize("replan", [True, False])
+def test_limits_on_random_states(rng, replan):
+    n = 64
+    state = random_states(rng, n)
+    state["tether_length"] = np.where(
+        rng.random(n) < 0.5, state["tether_length"], rng.uniform(22.5, 100.0, n)
+    )
+    obs, _ = make_state(state)
+    memory = _memory(state, rng, n, replan)
+    params = Params.create(jnp.float64)
+    step = jax.jit(jax.vmap(lambda o, m: rh_plan(CONFIG, params, o, m, DT)))
+    plan, nxt = step(obs, memory)
+    prev = np.asarray(memory.tether_length)
+    length = np.asarray(plan.tether_length)
+    eps = 1e-9
+    assert np.all(np.asarray(plan.speed_cmd) <= float(params.speed_max) + eps)
+    assert np.allclose(np.linalg.norm(plan.velocity_cmd, axis=-1), plan.speed_cmd)
+    assert np.all(length - prev <= float(params.release_rate) * DT + eps)
+    assert np.all(prev - length <= float(params.recovery_rate) * DT + eps)
+    assert np.all(length <= float(params.tether_length_max) + eps)
+    above = prev >= float(params.tether_length_nominal)
+    assert np.all(length[above] >= float(params.tether_length_nominal) - eps)
+    np.testing.assert_array_equal(nxt.tether_length, plan.tether_length)
+    since = np.asarray(nxt.since_replan)
+    np.testing.assert_allclose(since, DT if replan else 0.2 + DT)
+
+
+def test_tether_plan_rates_and_reach():
+    params = Params.create(jnp.float64)
+    h = float(params.rh_horizon) / (rh_search.RH_SAMPLES - 1)
+    d3 = 25.0 + 8.0 * np.sin(np.linspace(0, 2, rh_search.RH_SAMPLES))  # slope < L̇_rel·h
+    length = np.asarray(tether_plan(params, jnp.asarray(30.0), jnp.asarray(d3), DT))
+    steps = np.diff(length)
+    assert abs(length[0] - 30.0) <= float(params.release_rate) * DT + 1e-12
+    assert np.all(steps <= float(params.release_rate) * h + 1e-9)
+    assert np.all(-steps <= float(params.recovery_rate) * h + 1e-9)
+    # Reachable requirements are met.
+    late = slice(10, None)
+    assert np.all(length[late] >= d3[late] + rh_search.TETHER_SLACK - 1e-9)
+
+
+def test_plan_fn_sees_only_the_observation():
+    # By construction: the batched plan_fn and the kernel take no scenario argument.
+    plan_fn = rh_batch_planner(CONFIG, Params.create(), jnp.ones(1) * DT)
+    assert list(inspect.signature(plan_fn).parameters) == ["obs", "memory"]
+    assert "scenario" not in inspect.signature(rh_plan).parameters
+    assert inspect.signature(rh_plan).parameters["obs"].annotation in (
+        Observation,
+        "Observation",
+    )
+
+
+def test_future_route_change_does_not_change_the_plan():
+    """Same observations until the HROV reaches waypoint 2 → same commands."""
+    sim = build(paper_scenario(planner="rh-search"), dtype=jnp.float32)
+    dtype = sim.scenario.route.dtype
+
+    def with_route(points):
+        route = jnp.asarray(points, dtype)
+        return dataclasses.replace(
+            sim.scenario, route=route, route_count=jnp.asarray(3, jnp.int32)
+        )
+
+    scenario = with_route([[0.0, 0.0], [30.0, 0.0], [30.0, 50.0]])
+    other = with_route([[0.0, 0.0], [30.0, 0.0], [60.0, -40.0]])
+    reach = 30.0 / float(sim.scenario.hrov_speed)
+    n_steps = min(60, int(reach / float(sim.scenario.dt)) - 1)
+    config = CONFIG.replace(boundary_samples=sim.config.boundary_samples)
+    a, _ = rollout(config, sim.params, scenario, n_steps)
+    b, _ = rollout(config, sim.params, other, n_steps)
+    np.testing.assert_array_equal(a.p_hrov, b.p_hrov)
+    np.testing.assert_array_equal(a.psi_cmd, b.psi_cmd)
+    np.testing.assert_array_equal(a.v_cmd, b.v_cmd)
+    np.testing.assert_array_equal(a.L_tet, b.L_tet)
+
+
+@pytest.mark.slow
+def test_safe_in_the_paper_scenario():
+    sim = build(paper_scenario(planner="rh-search"), dtype=jnp.float32)
+    assert sim.config.planner == "rh-search"
+    _, metrics = rollout(sim.config, sim.params, sim.scenario, sim.n_steps, record=False)
+    assert bool(metrics.safe)
+    assert float(metrics.m_tet_min) > 0 and float(jnp.min(metrics.d_bd_min)) > 0

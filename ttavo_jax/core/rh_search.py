@@ -1,0 +1,394 @@
+"""Receding-horizon maneuver search: the ``rh-search`` planner (docs/rh_search.md).
+
+Not TTA-VO: instead of one step of velocity selection over an 8.5 s VO it re-plans every
+``replan_period`` seconds by simulating a fixed set of candidate maneuvers over
+``rh_horizon`` seconds (``RH_SAMPLES`` coarse samples) and scoring each with the
+metrics' own d_bd / m_tet code (docs/method.md §6). Between re-plans it tracks the
+chosen maneuver. Everything is predicted from the :class:`Observation` only:
+
+* obstacles at constant velocity from their observed (noisy) position and velocity;
+* the HROV at constant velocity from its observed position and velocity;
+* the USV by the tracking law below, kinematic, speed ≤ ``speed_max``.
+
+A maneuver is a target point: an offset (world frame) from the HROV, or a fixed anchor
+("wait"). The tracking law is v = v_feed + k·(target − p), clipped to ``speed_max``
+(v_feed = the HROV velocity for offsets, 0 for an anchor). Each maneuver's tether
+schedule is the shortest one within the release and recovery rates that keeps
+L ≥ d_UH + ``TETHER_SLACK`` wherever the rates allow (:func:`tether_plan`).
+
+Selection: the largest predicted margin min(d_bd,min, 40·(m_tet,min − slack/2)),
+capped at ``rh_margin_cap`` (so that safe-enough candidates tie), within
+``MARGIN_TOL``; among those the lowest tracking cost (mean predicted d_xy, plus
+``rh_switch_cost`` for leaving the current maneuver).
+
+One scenario per call (:func:`rh_plan`); :func:`rh_batch_planner` maps it over a batch
+as ``loop.closed_loop_step``'s ``plan_fn`` and skips the candidate search on the steps
+where no scenario re-plans.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from ttavo_jax.core.geometry import safe_norm, unit
+from ttavo_jax.core.guidance import los_nominal
+from ttavo_jax.core.metrics import step_metrics
+from ttavo_jax.core.planner import tether_radius
+from ttavo_jax.core.types import (
+    MODE_EVASIVE,
+    MODE_NOMINAL,
+    Config,
+    Observation,
+    Params,
+)
+from ttavo_jax.core.vehicles import obstacles_at
+
+RH_SAMPLES = 61  # coarse samples over the horizon (step rh_horizon / 60), static
+OFFSET_RADII = (8.0, 15.0, 25.0, 35.0, 50.0, 70.0)  # m, polar grid of offsets
+OFFSET_ANGLES = 16  # directions per radius, in the route frame
+TETHER_SLACK = 0.3  # m, L − d_UH kept where the rates allow
+MARGIN_TOL = 0.25  # m, margins within this of the best tie
+TETHER_SCORE_GAIN = 40.0  # m of margin per m of tether margin (avoid.certificate)
+NEVER = 1e9  # s, "time since the last re-plan" before the first one
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RhMemory:
+    """The planner's carry: the loop's memory fields plus the chosen maneuver.
+
+    Attributes:
+        tether_length: () m, L_tet^{t−Δt}.
+        heading_cmd: () rad, ψ_cmd^{t−Δt}.
+        separation_dir: (2,) unused by rh-search (kept for the loop's memory layout).
+        offset: (2,) m, target offset from the HROV (world frame).
+        anchor: (2,) m, target point when ``anchored``.
+        anchored: () 1.0 → track ``anchor`` ("wait"); 0.0 → HROV + ``offset``.
+        since_replan: () s, time since the last re-plan.
+    """
+
+    tether_length: jax.Array
+    heading_cmd: jax.Array
+    separation_dir: jax.Array
+    offset: jax.Array
+    anchor: jax.Array
+    anchored: jax.Array
+    since_replan: jax.Array
+
+    @classmethod
+    def initial(cls, params: Params, route_direction: ArrayLike) -> RhMemory:
+        """L = L0, ψ_cmd = route direction, track the HROV, re-plan at the first step."""
+        route = jnp.asarray(route_direction)
+        zero2 = jnp.zeros_like(route)
+        length = jnp.asarray(params.tether_length_nominal)
+        return cls(
+            tether_length=length,
+            heading_cmd=jnp.arctan2(route[1], route[0]),
+            separation_dir=-route,
+            offset=zero2,
+            anchor=zero2,
+            anchored=jnp.zeros_like(length),
+            since_replan=jnp.full_like(length, NEVER),
+        )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RhPlan:
+    """One rh-search step's output; the attributes the loop and the recorder read.
+
+    ``pre`` is the plan itself, so ``plan.pre.v_nom`` etc. read as for the hard
+    planner's :class:`sim.rollout.BatchPlan`.
+    """
+
+    velocity_cmd: jax.Array  # (2,) m/s, water-relative command
+    heading_cmd: jax.Array  # () rad
+    speed_cmd: jax.Array  # () m/s, ≤ speed_max
+    tether_length: jax.Array  # () m, L_tet^t
+    distance_3d: jax.Array  # () m, d_UH
+    d_xy: jax.Array  # () m
+    r_disc: jax.Array  # (N,) m, tether-aware radius from L_prev (metrics)
+    mode: jax.Array  # () int32, 0 tracking the HROV, 1 any other maneuver
+    release: jax.Array  # () bool, L_tet^t > L_prev
+    v_nom: jax.Array  # (2,) m/s, LOS nominal velocity (recorded only)
+    in_risk: jax.Array  # (N,) bool, obstacles whose predicted d_bd ≤ the cap
+    pre_empty: jax.Array  # () bool, no candidate with a positive predicted margin
+    window_overflow: jax.Array  # () bool, always False
+
+    pre = property(lambda self: self)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Maneuvers:
+    """C candidate maneuvers (leading axis C; see :class:`RhMemory` for the fields)."""
+
+    offset: jax.Array  # (C, 2) m
+    anchor: jax.Array  # (C, 2) m
+    anchored: jax.Array  # (C,)
+
+
+def candidates(obs: Observation, memory: RhMemory) -> Maneuvers:
+    """The candidate set: keep, track, wait, hold the current offset, polar grid.
+
+    Index 0 is the current maneuver (the only one without the switch cost). The polar
+    grid is laid out in the route frame (angle 0 ahead of the HROV, ±90° port and
+    starboard, 180° falling back behind it).
+    """
+    usv_xy, hrov_xy = obs.usv_position[:2], obs.hrov_position[:2]
+    dtype = usv_xy.dtype
+    route_angle = jnp.arctan2(obs.route_direction[1], obs.route_direction[0])
+    angles = route_angle + 2 * jnp.pi * jnp.arange(OFFSET_ANGLES, dtype=dtype) / (
+        OFFSET_ANGLES
+    )
+    radii = jnp.asarray(OFFSET_RADII, dtype)
+    grid = (radii[:, None, None] * unit(angles)[None]).reshape(-1, 2)
+    special = jnp.stack(
+        [memory.offset, jnp.zeros(2, dtype), jnp.zeros(2, dtype), usv_xy - hrov_xy]
+    )
+    offset = jnp.concatenate([special, grid])
+    n = offset.shape[0]
+    anchor = jnp.broadcast_to(usv_xy, (n, 2)).at[0].set(memory.anchor)
+    anchored = jnp.zeros(n, dtype).at[0].set(memory.anchored).at[2].set(1.0)
+    return Maneuvers(offset, anchor, anchored)
+
+
+def track_velocity(
+    params: Params,
+    position: jax.Array,
+    hrov_xy: jax.Array,
+    hrov_velocity: jax.Array,
+    offset: jax.Array,
+    anchor: jax.Array,
+    anchored: jax.Array,
+) -> jax.Array:
+    """(2,) m/s, the tracking law v_feed + k·(target − p) clipped to ``speed_max``."""
+    wait = anchored > 0.5
+    target = jnp.where(wait, anchor, hrov_xy + offset)
+    feed = jnp.where(wait, 0.0, 1.0) * hrov_velocity
+    desired = feed + params.rh_tracking_gain * (target - position)
+    speed = safe_norm(desired)
+    scale = jnp.minimum(1.0, params.speed_max / jnp.maximum(speed, 1e-9))
+    return desired * scale
+
+
+def predict_path(
+    params: Params, obs: Observation, offset, anchor, anchored
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Predicted USV and HROV positions of one maneuver at the coarse samples.
+
+    Returns:
+        t (J,) s from now, USV xy (J, 2) m, HROV xy (J, 2) m; J = ``RH_SAMPLES``,
+        sample 0 is the observed state.
+    """
+    dtype = obs.usv_position.dtype
+    h = params.rh_horizon / (RH_SAMPLES - 1)
+    t = h * jnp.arange(RH_SAMPLES, dtype=dtype)
+    hrov = obs.hrov_position[:2] + t[:, None] * obs.hrov_velocity
+
+    def step(p, hrov_j):
+        v = track_velocity(
+            params, p, hrov_j, obs.hrov_velocity, offset, anchor, anchored
+        )
+        return p + h * v, p
+
+    _, usv = jax.lax.scan(step, obs.usv_position[:2], hrov)
+    return t, usv, hrov
+
+
+def tether_plan(
+    params: Params, length_prev: jax.Array, distance_3d: jax.Array, dt: ArrayLike
+) -> jax.Array:
+    """(J,) m, the shortest schedule within the rates with L ≥ d_UH + slack if it can.
+
+    Sample 0 is this step (limits over Δt from L_prev), sample j ≥ 1 is j coarse steps
+    of h = rh_horizon / (J − 1) later. Backward: need_j = max_{i ≥ j}(d_UH,i + slack −
+    L̇_rel·h·(i − j)), floored at L0. Forward: each sample clipped into the rate window
+    of the previous one and to [L0, L_max] (as ``avoid.certificate.tether_schedule``,
+    from L_prev instead of L0).
+    """
+    h = params.rh_horizon / (RH_SAMPLES - 1)
+    j = jnp.arange(RH_SAMPLES, dtype=distance_3d.dtype)
+    up = params.release_rate * h
+    need = jax.lax.cummax(distance_3d + TETHER_SLACK - up * j, reverse=True) + up * j
+    need = jnp.maximum(need, params.tether_length_nominal)
+    first = command_length(params, length_prev, need[0], dt)
+
+    def step(prev, target):
+        lo = jnp.maximum(prev - params.recovery_rate * h, params.tether_length_nominal)
+        hi = jnp.minimum(params.tether_length_max, prev + up)
+        length = jnp.minimum(jnp.maximum(target, lo), hi)
+        return length, length
+
+    _, rest = jax.lax.scan(step, first, need[1:])
+    return jnp.concatenate([first[None], rest])
+
+
+def command_length(
+    params: Params, length_prev: jax.Array, need: jax.Array, dt: ArrayLike
+) -> jax.Array:
+    """() m, ``need`` clipped into this step's window: rates over Δt, [L0, L_max]."""
+    lo = jnp.maximum(length_prev - params.recovery_rate * dt, params.tether_length_nominal)
+    hi = jnp.minimum(params.tether_length_max, length_prev + params.release_rate * dt)
+    return jnp.minimum(jnp.maximum(need, lo), hi)
+
+
+def predicted_margins(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    memory: RhMemory,
+    m: Maneuvers,
+    dt: ArrayLike,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Score one maneuver (no leading axis): margin (), cost (), d_bd,min (N,) m.
+
+    d_bd and m_tet at each coarse sample use ``metrics.step_metrics`` with
+    ``planner.tether_radius`` from L of the previous sample, as the metrics do.
+    """
+    t, usv, hrov = predict_path(params, obs, m.offset, m.anchor, m.anchored)
+    depth = obs.usv_position[2] - obs.hrov_position[2]
+    d_xy = safe_norm(usv - hrov)
+    d3 = jnp.sqrt(d_xy**2 + depth**2)
+    length = tether_plan(params, memory.tether_length, d3, dt)
+    prev = jnp.concatenate([memory.tether_length[None], length[:-1]])
+
+    def at(tj, p, hp, lp, lj, d3j, dxyj):
+        seen = obstacles_at(obs.obstacles, tj)
+        p3 = jnp.concatenate([p, obs.usv_position[2:]])
+        h3 = jnp.concatenate([hp, obs.hrov_position[2:]])
+        o = dataclasses.replace(obs, usv_position=p3, hrov_position=h3, obstacles=seen)
+        r = tether_radius(config, params, o, lp)
+        return step_metrics(p, seen, r, params.hull_radius, lj, d3j, dxyj)
+
+    sm = jax.vmap(at)(t, usv, hrov, prev, length, d3, d_xy)
+    d_bd_min = jnp.min(sm.d_bd, axis=0)  # (N,)
+    tether_score = TETHER_SCORE_GAIN * (jnp.min(sm.m_tet) - 0.5 * TETHER_SLACK)
+    margin = jnp.minimum(jnp.min(d_bd_min), tether_score)
+    return margin, jnp.mean(d_xy), d_bd_min
+
+
+def choose(
+    config: Config, params: Params, obs: Observation, memory: RhMemory, dt: ArrayLike
+) -> tuple[RhMemory, jax.Array, jax.Array]:
+    """Re-plan: the new maneuver in ``memory``, best margin (), in-risk mask (N,)."""
+    cands = candidates(obs, memory)
+    score = functools.partial(predicted_margins, config, params, obs, memory, dt=dt)
+    margin, cost, d_bd_min = jax.vmap(score)(cands)
+    capped = jnp.minimum(margin, params.rh_margin_cap)
+    best = jnp.max(capped)
+    switch = jnp.where(jnp.arange(cost.shape[0]) == 0, 0.0, params.rh_switch_cost)
+    total = jnp.where(capped >= best - MARGIN_TOL, cost + switch, jnp.inf)
+    i = jnp.argmin(total)
+    chosen = dataclasses.replace(
+        memory,
+        offset=cands.offset[i],
+        anchor=cands.anchor[i],
+        anchored=cands.anchored[i],
+    )
+    return chosen, jnp.max(margin), d_bd_min[i] <= params.rh_margin_cap
+
+
+def act(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    memory: RhMemory,
+    dt: ArrayLike,
+    best_margin: jax.Array,
+    in_risk: jax.Array,
+) -> tuple[RhPlan, RhMemory]:
+    """Track ``memory``'s maneuver this step; tether from its predicted schedule."""
+    usv_xy, hrov_xy = obs.usv_position[:2], obs.hrov_position[:2]
+    v = track_velocity(
+        params, usv_xy, hrov_xy, obs.hrov_velocity,
+        memory.offset, memory.anchor, memory.anchored,
+    )
+    speed = safe_norm(v)
+    heading = jnp.where(speed > 1e-6, jnp.arctan2(v[1], v[0]), memory.heading_cmd)
+    _, usv, hrov = predict_path(
+        params, obs, memory.offset, memory.anchor, memory.anchored
+    )
+    depth = obs.usv_position[2] - obs.hrov_position[2]
+    d3_path = jnp.sqrt(jnp.sum((usv - hrov) ** 2, -1) + depth**2)
+    length = tether_plan(params, memory.tether_length, d3_path, dt)[0]
+    distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
+    d_xy = safe_norm(hrov_xy - usv_xy)
+    r_disc = tether_radius(config, params, obs, memory.tether_length)
+    v_nom, _, _ = los_nominal(obs.usv_position, obs.hrov_position, obs.route_direction, params)
+    tracking = (memory.anchored < 0.5) & jnp.all(memory.offset == 0)
+    plan = RhPlan(
+        velocity_cmd=v,
+        heading_cmd=heading,
+        speed_cmd=speed,
+        tether_length=length,
+        distance_3d=distance_3d,
+        d_xy=d_xy,
+        r_disc=r_disc,
+        mode=jnp.where(tracking, MODE_NOMINAL, MODE_EVASIVE).astype(jnp.int32),
+        release=length > memory.tether_length,
+        v_nom=v_nom,
+        in_risk=in_risk,
+        pre_empty=best_margin <= 0,
+        window_overflow=jnp.zeros((), bool),
+    )
+    nxt = dataclasses.replace(memory, tether_length=length, heading_cmd=heading)
+    return plan, nxt
+
+
+def due(params: Params, memory: RhMemory, dt: ArrayLike) -> jax.Array:
+    """() bool, a re-plan is due at this step (half a step of round-off allowed)."""
+    return memory.since_replan + 0.5 * dt >= params.replan_period
+
+
+def rh_plan(
+    config: Config, params: Params, obs: Observation, memory: RhMemory, dt: ArrayLike
+) -> tuple[RhPlan, RhMemory]:
+    """One rh-search step for one scenario: re-plan when due, then track (module doc)."""
+    now = due(params, memory, dt)
+    chosen, best, in_risk = choose(config, params, obs, memory, dt)
+    memory = _select(now, chosen, memory)
+    memory = dataclasses.replace(
+        memory, since_replan=jnp.where(now, dt, memory.since_replan + dt)
+    )
+    return act(config, params, obs, memory, dt, best, in_risk)
+
+
+def _select(flag, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+
+def rh_batch_planner(config: Config, params: Params, dt: jax.Array):
+    """``rh_plan`` over a batch (leading B) as ``loop.closed_loop_step``'s ``plan_fn``.
+
+    The candidate search runs only on the steps where some scenario re-plans (a
+    ``lax.cond`` on the batch); each scenario's result does not depend on the batch.
+    """
+
+    def plan(obs: Observation, memory: RhMemory) -> tuple[RhPlan, RhMemory]:
+        now = jax.vmap(due)(params, memory, dt)
+        n = obs.obstacles.active.shape
+        dtype = obs.usv_position.dtype
+
+        def search():
+            return jax.vmap(functools.partial(choose, config))(params, obs, memory, dt)
+
+        def skip():
+            return memory, jnp.full(n[:1], jnp.inf, dtype), jnp.zeros(n, bool)
+
+        chosen, best, in_risk = jax.lax.cond(jnp.any(now), search, skip)
+        new = jax.vmap(_select)(now, chosen, memory)
+        since = jnp.where(now, dt, memory.since_replan + dt)
+        new = dataclasses.replace(new, since_replan=since)
+        best = jnp.where(now, best, jnp.inf)
+        in_risk = in_risk & now[:, None]
+        return jax.vmap(functools.partial(act, config))(
+            params, obs, new, dt, best, in_risk
+        )
+
+    return plan
