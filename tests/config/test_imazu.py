@@ -19,12 +19,28 @@ from ttavo_jax.config.scenario import builtin_scenarios, load_scenario_arg
 # courses in nautical degrees relative to the own ship's, and whether the target is
 # the slow, overtaken one. Written out here again, not read from the module.
 SOURCE = {
-    1: [180], 2: [270], 3: ["slow 0"], 4: [45], 5: [180, -90], 6: [-10, -45],
-    7: ["slow 0", -45], 8: [180, -90], 9: [-30, -90], 10: [-90, 15], 11: [90, -30],
-    12: [180, -45, -10], 13: [180, 10, 45], 14: [-10, -45, -90],
-    15: ["slow 0", -45, -90], 16: [45, 90, -90], 17: ["slow 0", 10, -45],
-    18: [-135, -15, -30], 19: [15, -15, -135], 20: ["slow 0", -15, -90],
-    21: [-15, 15, -90], 22: ["slow 0", -45, -90],
+    1: [180],
+    2: [270],
+    3: ["slow 0"],
+    4: [45],
+    5: [180, -90],
+    6: [-10, -45],
+    7: ["slow 0", -45],
+    8: [180, -90],
+    9: [-30, -90],
+    10: [-90, 15],
+    11: [90, -30],
+    12: [180, -45, -10],
+    13: [180, 10, 45],
+    14: [-10, -45, -90],
+    15: ["slow 0", -45, -90],
+    16: [45, 90, -90],
+    17: ["slow 0", 10, -45],
+    18: [-135, -15, -30],
+    19: [15, -15, -135],
+    20: ["slow 0", -15, -90],
+    21: [-15, 15, -90],
+    22: ["slow 0", -45, -90],
 }
 OWN_VELOCITY = (1.2, 0.0)  # m/s, the HROV along +x
 
@@ -57,9 +73,7 @@ def classify(rel_pos, own_course, target_course) -> str:
     crossing: otherwise, starboard or port by the target's bearing.
     """
     bearing = wrap(-(math.degrees(math.atan2(rel_pos[1], rel_pos[0])) - own_course))
-    back = wrap(
-        -(math.degrees(math.atan2(-rel_pos[1], -rel_pos[0])) - target_course)
-    )
+    back = wrap(-(math.degrees(math.atan2(-rel_pos[1], -rel_pos[0])) - target_course))
     diff = abs(wrap(target_course - own_course))
     if diff > 174.0 and abs(bearing) < 6.0:
         return "head-on"
@@ -114,6 +128,8 @@ def test_planner_and_module_table_agree():
     spec = imazu.situation_spec(12, planner="basic-vo")
     assert spec.planner == "basic-vo"
     assert [s["type"] for s in imazu.SITUATIONS[12]] == [
-        "head-on", "crossing-starboard", "crossing-starboard"
+        "head-on",
+        "crossing-starboard",
+        "crossing-starboard",
     ]
     assert imazu.number("imazu-12") == 12 and imazu.number("paper") is None

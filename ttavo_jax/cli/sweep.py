@@ -53,6 +53,13 @@ def register(subparsers) -> None:
         help="write generated scenario INDEX as a scenario file instead of running",
     )
     p.add_argument(
+        "--format",
+        choices=("scenario", "maritime-schema"),
+        default="scenario",
+        help="with --export: a scenario file (TOML, default) or a maritime-schema "
+        "traffic situation (JSON; needs the maritime extra)",
+    )
+    p.add_argument(
         "--point",
         default="0",
         metavar="P",
@@ -119,6 +126,13 @@ def _export(sweep, args: argparse.Namespace) -> int:
     if args.resume:
         raise ConfigError("command line", "--resume", "not with --export")
     text = export_scenario(sweep, args.export, sweep.point_index(args.point))
+    if args.format == "maritime-schema":
+        from ttavo_jax.config.kit import loads_toml
+        from ttavo_jax.config.maritime import dumps_situation
+        from ttavo_jax.config.scenario import parse_scenario
+
+        spec = parse_scenario(loads_toml(text, "--export"), "--export")
+        text = dumps_situation(spec, f"{sweep.name} scenario {args.export}")
     if not args.out:
         sys.stdout.write(text)
         return EXIT_OK

@@ -29,8 +29,10 @@ from ttavo_jax.config import kit
 from ttavo_jax.config.generator import parse_generator
 from ttavo_jax.config.grid import SETTING_KEYS, Point, base_point, grid_points
 from ttavo_jax.config.kit import ConfigError
+from ttavo_jax.config.situations import load_situations
 from ttavo_jax.core.types import MODELS, PARAM_KEYS, Config
 from ttavo_jax.sim.encounters import EncounterSpec
+from ttavo_jax.sim.spec import ScenarioSpec
 
 FORMAT_VERSION = 1
 DTYPES = ("float32", "float64")
@@ -40,9 +42,10 @@ DEFAULT_SOURCE = "<default sweep>"
 MAX_COUNT = 2**31 - 1
 
 TOP_KEYS = ("sweep", "generator", "params", "grid")
-SWEEP_REQUIRED = ("scenarios", "duration", "dt")
+SWEEP_REQUIRED = ("duration", "dt")  # and scenarios, unless situations names them
 SWEEP_OPTIONAL = (
-    "name", "seed", "chunk_size", "capacity", "dtype", "model", "avoidability"
+    "scenarios", "name", "seed", "chunk_size", "capacity", "dtype", "model",
+    "avoidability", "situations",
 )
 
 
@@ -70,6 +73,8 @@ class Sweep:
         avoidability: classify every encounter (docs/avoidability.md, "In sweeps").
         exclude_unavoidable: ``[generator] exclude_unavoidable``: redraw the
             encounters proven unavoidable (deterministic per scenario key).
+        situations: ``[sweep] situations``: ``(name, spec)`` of fixed encounters
+            run instead of generated ones (:mod:`ttavo_jax.config.situations`).
     """
 
     name: str
@@ -86,6 +91,9 @@ class Sweep:
     swept: tuple[str, ...]
     avoidability: bool = False
     exclude_unavoidable: bool = False
+    situations: tuple[tuple[str, ScenarioSpec], ...] = dataclasses.field(
+        default=(), hash=False
+    )
 
     @property
     def n_steps(self) -> int:
@@ -113,7 +121,11 @@ class Sweep:
                 {"label": p.label, "settings": p.setting, "traced": p.values}
                 for p in self.points
             ],
-        }
+        } | (
+            {"situations": [[n, dataclasses.asdict(s)] for n, s in self.situations]}
+            if self.situations
+            else {}
+        )
 
     @property
     def config_hash(self) -> str:
@@ -178,6 +190,7 @@ def parse_sweep(
         ctx, "generator.exclude_unavoidable", gen_table.pop("exclude_unavoidable", False)
     )
     generator = parse_generator(ctx, gen_table)
+    situations = _situations(ctx, run, generator)
     base, sources = base_point(ctx, data, run.pop("model"), params_file)
     points = grid_points(ctx, data, base, sources, generator)
     _check_run_count(ctx, len(points), run["scenarios"])
@@ -188,8 +201,28 @@ def parse_sweep(
     )
     return Sweep(
         source=ctx, generator=generator, points=tuple(points), swept=swept,
-        exclude_unavoidable=exclude, **run,
+        exclude_unavoidable=exclude, situations=situations, **run,
     )
+
+
+def _situations(ctx: str, run: dict[str, Any], generator: EncounterSpec) -> tuple:
+    """Load ``[sweep] situations`` (popped from ``run``) and set ``run["scenarios"]``
+    to their count; ``scenarios`` is required without situations and must match
+    their count with them."""
+    pattern = run.pop("situations")
+    if pattern is None:
+        if run["scenarios"] is None:
+            raise ConfigError(ctx, "sweep.scenarios", "missing required key")
+        return ()
+    situations = load_situations(ctx, pattern, generator.slots)
+    if run["scenarios"] not in (None, len(situations)):
+        raise ConfigError(
+            ctx,
+            "sweep.scenarios",
+            f"{run['scenarios']} given, but sweep.situations has {len(situations)}",
+        )
+    run["scenarios"] = len(situations)
+    return situations
 
 
 def _parse_run(ctx: str, sw: Mapping[str, Any]) -> dict[str, Any]:
@@ -214,7 +247,16 @@ def _parse_run(ctx: str, sw: Mapping[str, Any]) -> dict[str, Any]:
     )
     return {
         "name": kit.name(ctx, "sweep.name", name),
-        "scenarios": kit.integer(ctx, "sweep.scenarios", sw["scenarios"], 1, MAX_COUNT),
+        "scenarios": (
+            kit.integer(ctx, "sweep.scenarios", sw["scenarios"], 1, MAX_COUNT)
+            if "scenarios" in sw
+            else None
+        ),
+        "situations": (
+            kit.string(ctx, "sweep.situations", sw["situations"])
+            if "situations" in sw
+            else None
+        ),
         "seed": kit.uint32(ctx, "sweep.seed", sw.get("seed", 0)),
         "duration": duration,
         "dt": dt,
