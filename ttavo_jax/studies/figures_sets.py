@@ -67,9 +67,9 @@ def situation_table(sweep: Any, results_csv: str | Path) -> str:
 
 
 def _types(spec: Any) -> list[int]:
-    from ttavo_jax.studies.sets import _vessel_row
+    from ttavo_jax.studies.sets import vessel_geometry
 
-    return [int(_vessel_row(spec, o)[0]) for o in spec.obstacles]
+    return [int(vessel_geometry(spec, o)[0]) for o in spec.obstacles]
 
 
 def _short(code: int) -> str:

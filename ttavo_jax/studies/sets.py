@@ -56,8 +56,9 @@ def encounter_type(rel_pos: Any, own_heading: float, target_heading: float) -> i
     return encounters.CROSSING_STARBOARD if bearing > 0 else encounters.CROSSING_PORT
 
 
-def _vessel_row(spec: ScenarioSpec, o: ObstacleSpec) -> tuple[float, ...]:
-    """(type, course_rel deg, miss m, t_cpa s) of one obstacle."""
+def vessel_geometry(spec: ScenarioSpec, o: ObstacleSpec) -> tuple[float, ...]:
+    """(type code, course_rel deg, signed miss m, t_cpa s) of one obstacle against
+    the HROV's nominal track on the route's first leg."""
     (x0, y0), (x1, y1) = spec.route[0], spec.route[min(1, len(spec.route) - 1)]
     own_heading = math.degrees(math.atan2(y1 - y0, x1 - x0)) if spec.route[1:] else 0.0
     h = math.radians(own_heading)
@@ -77,7 +78,7 @@ def _vessel_row(spec: ScenarioSpec, o: ObstacleSpec) -> tuple[float, ...]:
 def _info(spec: ScenarioSpec, slots: int, dtype: Any) -> EncounterInfo:
     """The EncounterInfo of one situation (NaN / −1 in unused slots)."""
     n = len(spec.obstacles)
-    rows = [_vessel_row(spec, o) for o in spec.obstacles]
+    rows = [vessel_geometry(spec, o) for o in spec.obstacles]
 
     def col(values, fill=np.nan):
         out = np.full(slots, fill, dtype)
