@@ -198,6 +198,15 @@ def test_sweep_over_situation_files_and_export(tmp_path, capsys):
     assert o.heading_deg == pytest.approx(180.0) and o.length == 12.0
 
 
+def test_format_only_with_export(tmp_path, capsys):
+    (tmp_path / "s.toml").write_text(SWEEP.replace("sit/*.json", "builtin:imazu"))
+    argv = ["sweep", str(tmp_path / "s.toml"), "--format", "maritime-schema"]
+    assert cli.main(argv) == 2
+    assert capsys.readouterr().err == (
+        "error: command line: --format: only with --export\n"
+    )
+
+
 def test_sweep_situations_errors(tmp_path):
     from ttavo_jax.config.sweep import load_sweep
 

@@ -153,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
     sweep = load_sweep(args.sweep, args.params)
     if args.export is not None:
         return _export(sweep, args)
+    if args.format != "scenario":
+        raise ConfigError("command line", "--format", "only with --export")
     if args.devices is not None and args.devices < 1:
         raise ConfigError(
             "command line", "--devices", f"must be ≥ 1, got {args.devices}"
