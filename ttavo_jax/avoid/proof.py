@@ -45,7 +45,7 @@ GRID_CELLS = 128  # default window size n (cells per side)
 MACRO_STEPS = 20  # default planner steps per macro step M
 MIN_CELL_M = 1e-3  # m, smallest cell size
 FOOT_ITERATIONS, FOOT_BISECTIONS = 3, 4  # approximate foot point (bound stays exact)
-BAND_FRACTION = 4  # foot points per obstacle and macro step: n²/4 (static capacity)
+BAND_PER_SIDE = 4  # foot points per obstacle and macro step: 4n (a curve's band)
 
 
 @jax.tree_util.register_dataclass
@@ -225,23 +225,27 @@ def _bound_hits(x, y, a, b, threshold) -> jax.Array:
 def _obstacle_hits(points, need, obstacles, obstacle_xy, threshold, capacity: int):
     """(P, N) bool hits (sd ≤ threshold proven) of (P, 2) points, and () int32 misses.
 
-    Inside points are hits at once (threshold ≥ 0). Only the outside points with
-    ``need`` (P,) bool whose distance lower bound (gauge − 1)·min(a, b) ≤ threshold
-    (the band) need the foot point: up to ``capacity`` of them per obstacle are
-    gathered; the rest (misses, counted) are not hits, which only keeps more cells.
+    With the gauge s = √(x²/a² + y²/b²): inside points (s ≤ 1) are hits at once
+    (threshold ≥ 0); so are points whose radial boundary point p/s is close enough
+    (sd ≤ ‖p‖(1 − 1/s)). Outside points with ``need`` (P,) bool whose distance lower
+    bound (s − 1)/‖∇s‖ (s convex) is ≤ threshold but are not settled so need the
+    foot point: up to ``capacity`` of them per obstacle are gathered; the rest
+    (misses, counted) are not hits, which only keeps more cells.
     """
     a, b = obstacle_semi_axes(obstacles.length, obstacles.beam)
     rel = to_body(points[:, None, :] - obstacle_xy, obstacles.heading)  # (P, N, 2)
     x, y = rel[..., 0], rel[..., 1]
-    gauge = (x / a) ** 2 + (y / b) ** 2
+    gauge = safe_sqrt((x / a) ** 2 + (y / b) ** 2)
     inside = obstacles.active & (gauge <= 1.0) & (threshold >= 0)
-    t = jnp.maximum(threshold, 0.0)
-    band = obstacles.active & need[:, None] & ~inside
-    band &= gauge <= (1 + t / jnp.minimum(a, b)) ** 2
-    band &= (jnp.abs(x) <= a + t) & (jnp.abs(y) <= b + t)
+    outside = obstacles.active & (gauge > 1.0)
+    g = jnp.where(outside, gauge, 2.0)
+    radial = jnp.hypot(x, y) * (1.0 - 1.0 / g)  # ‖p − p/s‖
+    slope = jnp.hypot(x / a**2, y / b**2) / g  # ‖∇s‖
+    hit = inside | (outside & (radial <= threshold))
+    band = outside & ~hit & need[:, None] & ((g - 1.0) <= threshold * slope)
     n_points = points.shape[0]
     if capacity >= n_points:
-        return inside | (band & _bound_hits(x, y, a, b, threshold)), jnp.int32(0)
+        return hit | (band & _bound_hits(x, y, a, b, threshold)), jnp.int32(0)
 
     def column(band_i, x_i, y_i, a_i, b_i):
         idx = jnp.nonzero(band_i, size=capacity, fill_value=n_points)[0]
@@ -251,7 +255,7 @@ def _obstacle_hits(points, need, obstacles, obstacle_xy, threshold, capacity: in
 
     hits = jax.vmap(column, in_axes=(1, 1, 1, 0, 0), out_axes=1)(band, x, y, a, b)
     misses = jnp.sum(jnp.maximum(jnp.sum(band, axis=0) - capacity, 0))
-    return inside | hits, misses.astype(jnp.int32)
+    return hit | hits, misses.astype(jnp.int32)
 
 
 def _safe_cells(params, scenario, tl_m, offset, h, origin, u_max, margin, grid):
@@ -279,7 +283,7 @@ def _safe_cells(params, scenario, tl_m, offset, h, origin, u_max, margin, grid):
         scenario.obstacles,
         obstacle_xy,
         threshold,
-        grid * grid // BAND_FRACTION,
+        BAND_PER_SIDE * grid,
     )  # (O)
     hit = jnp.any(hit, axis=-1).reshape(grid, grid)
     return ~(far | taut | hit), misses
