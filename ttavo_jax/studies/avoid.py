@@ -43,8 +43,12 @@ def reference_arrays(result: Classification, sim: Any, spec: Any) -> dict[str, n
     fields = sorted(ref)
     Reference = dataclasses.make_dataclass("Reference", fields, frozen=True)
     arrays = trajectory_arrays(Reference(**ref), sim, spec, summary_record(result))
+    from ttavo_jax.runtime import provenance
+
     record = json.loads(str(arrays["params"]))
     record["reference"] = "avoidability certificate search (docs/avoidability.md)"
+    record["dtype"] = "float64"  # the reference is flown and scored in float64
+    record["provenance"] = provenance()
     arrays["params"] = np.asarray(json.dumps(record))
     return arrays
 

@@ -4,8 +4,8 @@ The class of an encounter depends on the scenario and on the physical parameters
 (the vehicle and tether limits and the domain's construction), not on the planner's
 rules or weights. A sweep therefore classifies each encounter once per distinct
 physical setting (:func:`physical_key`), usually once per encounter. Results are kept
-in ``DIR/avoidability.npz``, written after every block of encounters, so an interrupted
-sweep resumes where it stopped.
+in a cache file (a sweep's ``DIR/avoidability_<g>.npz``), written after every block of
+encounters, so an interrupted sweep resumes where it stopped.
 """
 
 from __future__ import annotations

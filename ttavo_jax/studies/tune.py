@@ -102,7 +102,13 @@ def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray
     data = classify_batch(
         cfg.config, cfg.start_params(dtype), scenarios, cfg.n_steps, cfg.model
     )
-    return data["cls"] == "avoidable"
+    keep = data["cls"] == "avoidable"
+    if not keep.any():
+        from ttavo_jax.config.kit import ConfigError
+
+        raise ConfigError(cfg.source, "tune.encounters",
+                          f"none of the {n} encounters of seed {seed} is avoidable")
+    return keep
 
 
 _STATIC = ("config", "transforms", "n_steps", "model", "objective")
