@@ -125,6 +125,8 @@ def test_future_route_change_does_not_change_the_plan():
 def test_safe_in_the_paper_scenario():
     sim = build(paper_scenario(planner="rh-search"), dtype=jnp.float32)
     assert sim.config.planner == "rh-search"
-    _, metrics = rollout(sim.config, sim.params, sim.scenario, sim.n_steps, record=False)
+    _, metrics = rollout(
+        sim.config, sim.params, sim.scenario, sim.n_steps, record=False
+    )
     assert bool(metrics.safe)
     assert float(metrics.m_tet_min) > 0 and float(jnp.min(metrics.d_bd_min)) > 0

@@ -82,7 +82,7 @@ class RhMemory:
 
     @classmethod
     def initial(cls, params: Params, route_direction: ArrayLike) -> RhMemory:
-        """L = L0, ψ_cmd = route direction, track the HROV, re-plan at the first step."""
+        """L = L0, ψ_cmd = route direction, track the HROV, re-plan at step 0."""
         route = jnp.asarray(route_direction)
         zero2 = jnp.zeros_like(route)
         length = jnp.asarray(params.tether_length_nominal)
@@ -233,7 +233,9 @@ def command_length(
     params: Params, length_prev: jax.Array, need: jax.Array, dt: ArrayLike
 ) -> jax.Array:
     """() m, ``need`` clipped into this step's window: rates over Δt, [L0, L_max]."""
-    lo = jnp.maximum(length_prev - params.recovery_rate * dt, params.tether_length_nominal)
+    lo = jnp.maximum(
+        length_prev - params.recovery_rate * dt, params.tether_length_nominal
+    )
     hi = jnp.minimum(params.tether_length_max, length_prev + params.release_rate * dt)
     return jnp.minimum(jnp.maximum(need, lo), hi)
 
@@ -306,8 +308,13 @@ def act(
     """Track ``memory``'s maneuver this step; tether from its predicted schedule."""
     usv_xy, hrov_xy = obs.usv_position[:2], obs.hrov_position[:2]
     v = track_velocity(
-        params, usv_xy, hrov_xy, obs.hrov_velocity,
-        memory.offset, memory.anchor, memory.anchored,
+        params,
+        usv_xy,
+        hrov_xy,
+        obs.hrov_velocity,
+        memory.offset,
+        memory.anchor,
+        memory.anchored,
     )
     speed = safe_norm(v)
     heading = jnp.where(speed > 1e-6, jnp.arctan2(v[1], v[0]), memory.heading_cmd)
@@ -320,7 +327,9 @@ def act(
     distance_3d = safe_norm(obs.hrov_position - obs.usv_position)
     d_xy = safe_norm(hrov_xy - usv_xy)
     r_disc = tether_radius(config, params, obs, memory.tether_length)
-    v_nom, _, _ = los_nominal(obs.usv_position, obs.hrov_position, obs.route_direction, params)
+    v_nom, _, _ = los_nominal(
+        obs.usv_position, obs.hrov_position, obs.route_direction, params
+    )
     tracking = (memory.anchored < 0.5) & jnp.all(memory.offset == 0)
     plan = RhPlan(
         velocity_cmd=v,
@@ -349,7 +358,7 @@ def due(params: Params, memory: RhMemory, dt: ArrayLike) -> jax.Array:
 def rh_plan(
     config: Config, params: Params, obs: Observation, memory: RhMemory, dt: ArrayLike
 ) -> tuple[RhPlan, RhMemory]:
-    """One rh-search step for one scenario: re-plan when due, then track (module doc)."""
+    """One rh-search step, one scenario: re-plan when due, then track."""
     now = due(params, memory, dt)
     chosen, best, in_risk = choose(config, params, obs, memory, dt)
     memory = _select(now, chosen, memory)
