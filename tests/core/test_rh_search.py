@@ -8,6 +8,7 @@
   observations until the HROV reaches it) give the same commands bit for bit.
 * The tether schedule of a maneuver keeps the rates and reaches d_UH + slack.
 * Safe in the paper scenario (slow).
+* The tuner refuses it (``params.planner``).
 """
 
 from __future__ import annotations
@@ -130,3 +131,14 @@ def test_safe_in_the_paper_scenario():
     )
     assert bool(metrics.safe)
     assert float(metrics.m_tet_min) > 0 and float(jnp.min(metrics.d_bd_min)) > 0
+
+
+def test_tuner_refuses_rh_search():
+    """The tuner differentiates the soft TTA-VO; rh-search has no relaxation."""
+    from ttavo_jax.config.kit import ConfigError
+    from ttavo_jax.config.tune import parse_tune
+
+    with pytest.raises(ConfigError) as info:
+        parse_tune({"params": {"planner": "rh-search"}}, "t.toml")
+    assert info.value.key == "params.planner"
+    assert "rh-search" in info.value.message
