@@ -50,6 +50,12 @@ PARAM_LOWER = {
     "heading_step_max": (0.0, True),
     "hull_radius": (0.0, True),
     "weight_speed": (0.0, True),
+    # rh-search (docs/rh_search.md)
+    "replan_period": (0.0, False),
+    "rh_horizon": (0.0, False),
+    "rh_margin_cap": (0.0, True),
+    "rh_tracking_gain": (0.0, False),
+    "rh_switch_cost": (0.0, True),
 }
 # Static integers: minimum, and a maximum that keeps the candidate grids allocatable.
 STATIC_INT_RANGE = {
