@@ -16,7 +16,7 @@ import numpy as np
 
 from ttavo_jax.config.grid import SETTING_KEYS, format_value
 from ttavo_jax.config.sweep import Sweep
-from ttavo_jax.core.types import PARAM_KEYS
+from ttavo_jax.core.types import PARAM_KEYS, RH_PARAM_KEYS
 from ttavo_jax.io.results import format_cell
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
 from ttavo_jax.studies.statistics import ReportInputs
@@ -128,13 +128,14 @@ def results_columns(
     vt = np.asarray(result.info.vessel_type)
     failure = failure_mode(m["d_bd_min"], m["m_tet_min"])
     extra_text = _extra_cells(extra or {}, len(sweep.points), sweep.scenarios, digits)
+    param_keys = csv_param_keys(sweep)
     header = (
         ["point", "label", *SETTING_KEYS]
         + list(scen_cols)
         + list(METRIC_COLUMNS)
         + [f"d_bd_min_{i + 1}" for i in range(n_slots)]
         + ["critical_vessel", "critical_type", "failure"]
-        + [PARAM_COLUMN_PREFIX + k for k in PARAM_KEYS]
+        + [PARAM_COLUMN_PREFIX + k for k in param_keys]
         + list(extra_text)
     )
     scen_text = [[format_cell(v, digits) for v in col] for col in scen_cols.values()]
@@ -142,7 +143,7 @@ def results_columns(
     for j, point in enumerate(sweep.points):
         setting = point.setting
         head = [str(j), point.label] + [_setting_text(setting[k]) for k in SETTING_KEYS]
-        tail = [repr(v) for _, v in point.traced]
+        tail = [repr(v) for k, v in point.traced if k in param_keys]
         for s in range(sweep.scenarios):
             n_active = int(result.info.n_vessels[s])
             per = [
@@ -162,6 +163,13 @@ def results_columns(
                 + [cells[j][s] for cells in extra_text.values()]
             )
     return header, rows
+
+
+def csv_param_keys(sweep: Any) -> list[str]:
+    """The traced keys with a ``param_`` column: all, except the rh-search planner's
+    own (:data:`RH_PARAM_KEYS`) when no point uses that planner (docs/files.md)."""
+    rh = any(p.setting["planner"] == "rh-search" for p in sweep.points)
+    return [k for k in PARAM_KEYS if rh or k not in RH_PARAM_KEYS]
 
 
 def _setting_text(value: Any) -> str:
