@@ -21,7 +21,7 @@ import ttavo_jax
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import load_sweep, memory_estimate
 from ttavo_jax.core.metrics import run_metrics_dict
-from ttavo_jax.core.types import PARAM_KEYS
+from ttavo_jax.core.types import PARAM_KEYS, RH_PARAM_KEYS
 from ttavo_jax.studies import chunks as store
 from ttavo_jax.studies import sweep, sweep_outputs
 from ttavo_jax.studies.sweep_table import results_columns
@@ -332,9 +332,11 @@ def test_results_csv_is_tidy_and_complete(smoke_run):
         "draft_1", "speed_1", "miss_distance_1", "cpa_time_1", "safe", "d_bd_min",
         "m_tet_min", "tether_length_max", "release_time", "emergency_steps",
         "hull_clearance_min", "tracking_error_mean", "tracking_error_max", "d_bd_min_1",
-        "d_bd_min_2", "failure", *("param_" + k for k in PARAM_KEYS),
+        "d_bd_min_2", "failure",
+        *("param_" + k for k in PARAM_KEYS if k not in RH_PARAM_KEYS),
     }  # fmt: skip
     assert expected <= header
+    assert not {"param_" + k for k in RH_PARAM_KEYS} & header  # no rh-search point
     for r in rows:
         safe = float(r["d_bd_min"]) > 0 and float(r["m_tet_min"]) > 0
         assert r["safe"] == ("1" if safe else "0")
