@@ -154,3 +154,22 @@ def scenario():
         take = staticmethod(take)
 
     return _S
+
+
+# The slowest test files first, so that the two xdist workers (one file each at a
+# time, pyproject addopts) do not end on a long tail of one heavy file.
+HEAVY_FIRST = (
+    "test_notebooks.py",
+    "test_sweep.py",
+    "test_tuning.py",
+    "test_sweep_avoid.py",
+    "test_bench.py",
+    "test_sharding.py",
+    "test_soft.py",
+    "test_paper.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

@@ -72,8 +72,14 @@ def check_certificate(arrays, scenario: dict, params: dict) -> tuple[float, floa
         route = np.asarray(scenario["route"], float)
         d = route[1] - route[0]
         replay = replay_first_order(
-            arrays["speed_cmd"], arrays["psi_cmd"], p[0], np.arctan2(d[1], d[0]), dt,
-            current, scenario["surge_time_constant"], scenario["heading_time_constant"],
+            arrays["speed_cmd"],
+            arrays["psi_cmd"],
+            p[0],
+            np.arctan2(d[1], d[0]),
+            dt,
+            current,
+            scenario["surge_time_constant"],
+            scenario["heading_time_constant"],
             scenario["yaw_rate_max"],
         )
         np.testing.assert_allclose(p, replay, atol=1e-6)
@@ -86,8 +92,9 @@ def check_certificate(arrays, scenario: dict, params: dict) -> tuple[float, floa
     assert np.all(length <= params["tether_length_max"] + TOL)
     assert np.all(length >= params["tether_length_nominal"] - TOL)
     # Margins, recomputed from the scenario's own motion.
-    hrov = hrov_positions(t, scenario["hrov_position"], scenario["route"],
-                          scenario["hrov_speed"])
+    hrov = hrov_positions(
+        t, scenario["hrov_position"], scenario["route"], scenario["hrov_speed"]
+    )
     np.testing.assert_allclose(np.asarray(arrays["p_hrov"]), hrov, atol=1e-6)
     m_tet = length - np.linalg.norm(hrov - p, axis=1)
     d_bd = np.full(k, np.inf)
@@ -99,9 +106,14 @@ def check_certificate(arrays, scenario: dict, params: dict) -> tuple[float, floa
         body = ref.to_body(p[:, :2] - centre, np.full(k, psi))
         sd = ref.ellipse_signed_distance_dense(body, np.full(k, a), np.full(k, b))
         r = ref.disc_radius_literal(
-            p, hrov, prev, np.full((k, 1), ob["draft"]),
-            np.full(k, params["sampling_margin"]), np.full(k, params["usv_safety_radius"]),
-            params["depth_layers"], params["boundary_samples"],
+            p,
+            hrov,
+            prev,
+            np.full((k, 1), ob["draft"]),
+            np.full(k, params["sampling_margin"]),
+            np.full(k, params["usv_safety_radius"]),
+            params["depth_layers"],
+            params["boundary_samples"],
         )[:, 0]
         d_bd = np.minimum(d_bd, sd - r)
     assert np.min(d_bd) > 0, f"d_bd,min = {np.min(d_bd)}"

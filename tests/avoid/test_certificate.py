@@ -16,7 +16,6 @@ from certificate_check import check_certificate
 from ttavo_jax.avoid.certificate import Maneuver
 from ttavo_jax.avoid.classify import AVOIDABLE, certify
 from ttavo_jax.config.scenario import parse_scenario
-from ttavo_jax.sim.build import build
 from ttavo_jax.studies.avoid import avoid_spec, reference_arrays
 
 DURATION = 60.0
@@ -27,10 +26,21 @@ def encounter(beam=7.0, length=12.0, model="kinematic", current=(0.0, 0.0), **pa
     doc = {
         "scenario": {"duration": DURATION, "dt": 0.1, "current": list(current)},
         "usv": {"position": [0.0, 0.0, 0.0], "model": model},
-        "hrov": {"position": [0.0, 0.0, -15.0], "route": [[0.0, 0.0], [400.0, 0.0]],
-                 "speed": 1.2},
-        "obstacle": [{"length": length, "beam": beam, "draft": 2.0, "speed": 0.75,
-                      "heading_deg": 180.0, "position": [60.0, 0.0, 0.0]}],
+        "hrov": {
+            "position": [0.0, 0.0, -15.0],
+            "route": [[0.0, 0.0], [400.0, 0.0]],
+            "speed": 1.2,
+        },
+        "obstacle": [
+            {
+                "length": length,
+                "beam": beam,
+                "draft": 2.0,
+                "speed": 0.75,
+                "heading_deg": 180.0,
+                "position": [60.0, 0.0, 0.0],
+            }
+        ],
         "params": dict(params),
     }
     return doc
@@ -79,8 +89,9 @@ def test_trivially_avoidable_with_current():
 
 def _offset_zero_unsafe(sim):
     zero = Maneuver(np.zeros(2), np.zeros(2), np.asarray(1e9), np.asarray(0.0))
-    _, d_bd, m_tet = certify(sim.config, sim.params, sim.scenario, zero, sim.n_steps,
-                             sim.model)
+    _, d_bd, m_tet = certify(
+        sim.config, sim.params, sim.scenario, zero, sim.n_steps, sim.model
+    )
     return d_bd <= 0 or m_tet <= 0
 
 

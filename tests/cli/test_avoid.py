@@ -28,8 +28,23 @@ heading_deg = 180.0
 position = [50.0, 0.0, 0.0]
 """
 
-REQUIRED = ("t", "p_usv", "v_usv", "p_hrov", "v_hrov", "p_obs", "v_obs", "psi_obs",
-            "obs_dims", "obs_active", "L_tet", "r_tether", "d_bd", "m_tet", "params")
+REQUIRED = (
+    "t",
+    "p_usv",
+    "v_usv",
+    "p_hrov",
+    "v_hrov",
+    "p_obs",
+    "v_obs",
+    "psi_obs",
+    "obs_dims",
+    "obs_active",
+    "L_tet",
+    "r_tether",
+    "d_bd",
+    "m_tet",
+    "params",
+)
 
 
 def test_avoid_json_reference_and_figure(tmp_path, capsys):

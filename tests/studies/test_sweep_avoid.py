@@ -110,7 +110,9 @@ def test_reconcile():
 
 def test_resampling_is_deterministic_per_key(tmp_path, monkeypatch):
     path = tmp_path / "s.toml"
-    path.write_text(SWEEP.replace("[generator]", "[generator]\nexclude_unavoidable = true"))
+    path.write_text(
+        SWEEP.replace("[generator]", "[generator]\nexclude_unavoidable = true")
+    )
     sweep = load_sweep(path)
     assert sweep.exclude_unavoidable
     flagged = {(2, 0), (4, 0), (4, 1)}  # (index, attempt) "proven unavoidable"
@@ -131,12 +133,24 @@ def test_resampling_is_deterministic_per_key(tmp_path, monkeypatch):
     monkeypatch.setattr(encounters, "generate_batch", gen_tracking)
     scen, info, attempts = sweep_avoid.generate_avoidable(sweep, np.arange(6))
     assert list(attempts) == [0, 0, 1, 0, 2, 0]
-    base, _ = gen(sweep.generator, sweep.seed, np.arange(6), sweep.duration, sweep.dt,
-                  sweep.dtype)
-    again, _ = gen(sweep.generator, sweep.seed, np.arange(6), sweep.duration, sweep.dt,
-                   sweep.dtype, attempts=attempts)
-    for a, b, c in zip(jax.tree.leaves(scen), jax.tree.leaves(again),
-                       jax.tree.leaves(base), strict=True):
+    base, _ = gen(
+        sweep.generator, sweep.seed, np.arange(6), sweep.duration, sweep.dt, sweep.dtype
+    )
+    again, _ = gen(
+        sweep.generator,
+        sweep.seed,
+        np.arange(6),
+        sweep.duration,
+        sweep.dt,
+        sweep.dtype,
+        attempts=attempts,
+    )
+    for a, b, c in zip(
+        jax.tree.leaves(scen),
+        jax.tree.leaves(again),
+        jax.tree.leaves(base),
+        strict=True,
+    ):
         np.testing.assert_array_equal(a, b)  # reproducible from (key, attempt)
         np.testing.assert_array_equal(a[[0, 1, 3, 5]], c[[0, 1, 3, 5]])
     assert not np.array_equal(scen.obstacles.position[4], base.obstacles.position[4])

@@ -39,8 +39,12 @@ depth_layers = 4
 
 def test_encounters_key_is_checked():
     with pytest.raises(ConfigError, match="tune.encounters"):
-        parse_tune(loads_toml(TUNE.replace('"avoidable"', '"some"'), "t.toml"), "t.toml")
-    cfg = parse_tune(loads_toml(TUNE.replace('encounters = "avoidable"\n', ""), "t"), "t")
+        parse_tune(
+            loads_toml(TUNE.replace('"avoidable"', '"some"'), "t.toml"), "t.toml"
+        )
+    cfg = parse_tune(
+        loads_toml(TUNE.replace('encounters = "avoidable"\n', ""), "t"), "t"
+    )
     assert cfg.encounters == "all"
     assert tune.avoidable_mask(cfg, cfg.seed, 3, np.float32) is None
 
@@ -52,8 +56,14 @@ def test_avoidable_mask_matches_the_classification():
     scen, _ = tune.encounter_batch(cfg, cfg.seed, 3, np.float32)
     for i in range(3):
         one = jax.tree.map(lambda x, i=i: np.asarray(x)[i], scen)
-        r = classify(cfg.config, cfg.start_params(np.float32), one, cfg.n_steps,
-                     cfg.model, key=jax.random.key(i))
+        r = classify(
+            cfg.config,
+            cfg.start_params(np.float32),
+            one,
+            cfg.n_steps,
+            cfg.model,
+            key=jax.random.key(i),
+        )
         assert mask[i] == (r.cls == "avoidable")
     if mask.any():
         kept, _ = tune.encounter_batch(cfg, cfg.seed, 3, np.float32, keep=mask)
@@ -61,12 +71,27 @@ def test_avoidable_mask_matches_the_classification():
 
 
 def test_evaluation_table_reports_both():
-    point = {"params": {"weight_tracking": 0.8}, "safe_ci95": (0.1, 0.9),
-             "safe_rate": 0.5, "tracking_error_mean": 1.0, "m_tet_min_mean": 1.0,
-             "m_tet_min_median": 1.0, "m_tet_min_min": 1.0, "d_bd_min_mean": 1.0,
-             "d_bd_min_median": 1.0, "d_bd_min_min": 1.0, "emergency_steps_mean": 0.0}
-    ev = {"test_scenarios": 4, "planner": "tta-vo", "model": "kinematic",
-          "test_seed": 2, "n_steps": 10, "points": {"start": point}}
+    point = {
+        "params": {"weight_tracking": 0.8},
+        "safe_ci95": (0.1, 0.9),
+        "safe_rate": 0.5,
+        "tracking_error_mean": 1.0,
+        "m_tet_min_mean": 1.0,
+        "m_tet_min_median": 1.0,
+        "m_tet_min_min": 1.0,
+        "d_bd_min_mean": 1.0,
+        "d_bd_min_median": 1.0,
+        "d_bd_min_min": 1.0,
+        "emergency_steps_mean": 0.0,
+    }
+    ev = {
+        "test_scenarios": 4,
+        "planner": "tta-vo",
+        "model": "kinematic",
+        "test_seed": 2,
+        "n_steps": 10,
+        "points": {"start": point},
+    }
     ev["avoidable"] = dict(ev, test_scenarios=3)
 
     class Result:

@@ -120,9 +120,7 @@ def fly(
         rec = (t, usv.position, usv.velocity, hrov_p, hrov_v, speed, heading)
         return usv_step(model, usv, speed, heading, scenario), rec
 
-    _, (t, p, v, hp, hv, speed, heading) = jax.lax.scan(
-        step, usv0, jnp.arange(n_steps)
-    )
+    _, (t, p, v, hp, hv, speed, heading) = jax.lax.scan(step, usv0, jnp.arange(n_steps))
     length = tether_schedule(safe_norm(hp - p), params, dt)
     return Reference(t, p, v, hp, hv, speed, heading, length)
 
@@ -144,7 +142,9 @@ def tether_schedule(
 
     def step(prev, target):
         hi = jnp.minimum(params.tether_length_max, prev + up)
-        length = jnp.clip(target, jnp.maximum(prev - down, params.tether_length_nominal), hi)
+        length = jnp.clip(
+            target, jnp.maximum(prev - down, params.tether_length_nominal), hi
+        )
         return length, length
 
     _, length = jax.lax.scan(step, jnp.asarray(params.tether_length_nominal), need)
@@ -172,7 +172,12 @@ def score(
     def one(k):
         true_obs = obstacles_at(scenario.obstacles, ref.t[k])
         obs = Observation(
-            ref.p_usv[k], ref.v_usv[k], ref.p_hrov[k], ref.v_hrov[k], route_dir, true_obs
+            ref.p_usv[k],
+            ref.v_usv[k],
+            ref.p_hrov[k],
+            ref.v_hrov[k],
+            route_dir,
+            true_obs,
         )
         r = tether_radius(config, params, obs, prev[k])
         d3 = safe_norm(ref.p_hrov[k] - ref.p_usv[k])
@@ -182,7 +187,9 @@ def score(
                 ref.p_usv[k, :2], true_obs, r, params.hull_radius, ref.L_tet[k], d3, dxy
             )
         else:
-            m = _cheap_metrics(ref.p_usv[k, :2], true_obs, r, ref.L_tet[k], d3, iterations)
+            m = _cheap_metrics(
+                ref.p_usv[k, :2], true_obs, r, ref.L_tet[k], d3, iterations
+            )
         return m.d_bd, m.m_tet, r
 
     return jax.vmap(one)(steps)
@@ -221,7 +228,9 @@ def polar_offsets(radii, n_angles: int) -> jax.Array:
     return (r[..., None] * unit(angles)[None]).reshape(-1, 2)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model", "stride", "iterations"))
+@functools.partial(
+    jax.jit, static_argnames=("config", "n_steps", "model", "stride", "iterations")
+)
 def maneuver_scores(
     config: Config,
     params: Params,

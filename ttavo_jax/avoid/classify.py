@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.avoid.certificate import Maneuver, verify
-from ttavo_jax.avoid.search import SearchSettings, search_one
+from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings, search_one
 
 AVOIDABLE, UNAVOIDABLE, UNDECIDED = "avoidable", "unavoidable", "undecided"
 CLASSES = (AVOIDABLE, UNAVOIDABLE, UNDECIDED)
@@ -51,9 +51,11 @@ class Classification:
 
 def _to64(tree):
     return jax.tree.map(
-        lambda x: jnp.asarray(x, jnp.float64)
-        if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
-        else jnp.asarray(x),
+        lambda x: (
+            jnp.asarray(x, jnp.float64)
+            if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+            else jnp.asarray(x)
+        ),
         tree,
     )
 
@@ -65,7 +67,9 @@ def certify(config, params, scenario, maneuver: Maneuver, n_steps: int, model: s
             config, _to64(params), _to64(scenario), _to64(maneuver), n_steps, model
         )
         out = {k: np.asarray(v) for k, v in dataclasses.asdict(ref).items()}
-        out.update(d_bd=np.asarray(d_bd), m_tet=np.asarray(m_tet), r_tether=np.asarray(r))
+        out.update(
+            d_bd=np.asarray(d_bd), m_tet=np.asarray(m_tet), r_tether=np.asarray(r)
+        )
     active = np.asarray(scenario.obstacles.active)
     d_min = float(np.min(out["d_bd"][:, active])) if active.any() else float("inf")
     return out, d_min, float(np.min(out["m_tet"]))
@@ -88,7 +92,7 @@ def classify(
     n_steps: int,
     model: str,
     key: jax.Array | None = None,
-    settings: SearchSettings = SearchSettings(),
+    settings: SearchSettings = DEFAULT_SETTINGS,
     prove: bool = True,
 ) -> Classification:
     """Classify ONE scenario (host function; the kernels are jitted).
@@ -103,7 +107,9 @@ def classify(
     """
     start = time.perf_counter()
     key = jax.random.key(0) if key is None else key
-    found, m, _, _, stage = search_one(config, params, scenario, n_steps, model, key, settings)
+    found, m, _, _, stage = search_one(
+        config, params, scenario, n_steps, model, key, settings
+    )
     ref, d_min, t_min = certify(config, params, scenario, m, n_steps, model)
     record = maneuver_record(m)
     if found and d_min > 0 and t_min > 0:
@@ -121,4 +127,6 @@ def classify(
             cls, proof = UNAVOIDABLE, proof_record(result)
         else:
             proof["proof_attempt"] = proof_record(result)
-    return Classification(cls, d_min, t_min, ref, record, proof, time.perf_counter() - start)
+    return Classification(
+        cls, d_min, t_min, ref, record, proof, time.perf_counter() - start
+    )

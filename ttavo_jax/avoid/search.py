@@ -56,6 +56,9 @@ class SearchSettings:
     accept: float = 0.5
 
 
+DEFAULT_SETTINGS = SearchSettings()
+
+
 def base_maneuvers(duration: float, dtype: Any) -> Maneuver:
     """(C,) stage-1 maneuvers: constant offsets from the HROV, then from the start."""
     offsets = polar_offsets(RADII, ANGLES).astype(dtype)
@@ -78,7 +81,9 @@ def _cem_sample(key, mean, std, m_anchor, duration, population):
     return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored), z
 
 
-def cem(config, params, scenario, start: Maneuver, key, n_steps, model, settings, duration):
+def cem(
+    config, params, scenario, start: Maneuver, key, n_steps, model, settings, duration
+):
     """Stage 2 for one scenario: (best maneuver, its score) after ``cem_rounds``."""
     dtype = start.offset_a.dtype
     mean = jnp.concatenate(
@@ -88,19 +93,31 @@ def cem(config, params, scenario, start: Maneuver, key, n_steps, model, settings
     best, best_score = start, jnp.asarray(-jnp.inf, dtype)
     for r in range(settings.cem_rounds):
         cands, z = _cem_sample(
-            jax.random.fold_in(key, r), mean, std, start.anchored,
-            duration, settings.cem_population,
+            jax.random.fold_in(key, r),
+            mean,
+            std,
+            start.anchored,
+            duration,
+            settings.cem_population,
         )
         s = maneuver_scores(
-            config, params, scenario, cands, n_steps, model,
-            settings.stride, settings.iterations,
+            config,
+            params,
+            scenario,
+            cands,
+            n_steps,
+            model,
+            settings.stride,
+            settings.iterations,
         )
         order = jnp.argsort(-s)
         elite = z[order[: settings.cem_elites]]
         mean, std = elite.mean(0), elite.std(0) + 1e-3
         i = order[0]
         better = s[i] > best_score
-        best = jax.tree.map(lambda a, c: jnp.where(better, c[i], a), best, cands)
+        best = jax.tree.map(
+            lambda a, c, i=i, better=better: jnp.where(better, c[i], a), best, cands
+        )
         best_score = jnp.maximum(best_score, s[i])
     return best, best_score
 
@@ -123,24 +140,43 @@ def search_one(
     n_steps: int,
     model: str,
     key: jax.Array,
-    settings: SearchSettings = SearchSettings(),
+    settings: SearchSettings = DEFAULT_SETTINGS,
 ) -> tuple[bool, Maneuver, float, float, int]:
     """Search one scenario (host loop; kernels jitted): (found, maneuver, d_bd, m_tet, stage)."""
     duration = float(n_steps) * float(scenario.dt)
     cands = base_maneuvers(duration, scenario.usv_position.dtype)
     scores = maneuver_scores(
-        config, params, scenario, cands, n_steps, model,
-        settings.stride, settings.iterations,
+        config,
+        params,
+        scenario,
+        cands,
+        n_steps,
+        model,
+        settings.stride,
+        settings.iterations,
     )
     order = np.argsort(-np.asarray(scores), kind="stable")
-    tops = [jax.tree.map(lambda x, i=i: x[i], cands) for i in order[: settings.verify_top]]
+    tops = [
+        jax.tree.map(lambda x, i=i: x[i], cands) for i in order[: settings.verify_top]
+    ]
     stages = [1] * len(tops)
     if float(scores[order[0]]) < settings.accept and settings.cem_rounds > 0:
-        starts = [jax.tree.map(lambda x, i=i: x[i], cands)
-                  for i in order[: settings.cem_starts]]
+        starts = [
+            jax.tree.map(lambda x, i=i: x[i], cands)
+            for i in order[: settings.cem_starts]
+        ]
         runs = [
-            cem(config, params, scenario, m, jax.random.fold_in(key, j), n_steps,
-                model, settings, duration)
+            cem(
+                config,
+                params,
+                scenario,
+                m,
+                jax.random.fold_in(key, j),
+                n_steps,
+                model,
+                settings,
+                duration,
+            )
             for j, m in enumerate(starts)
         ]
         runs.sort(key=lambda r: -float(r[1]))

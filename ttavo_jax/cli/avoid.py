@@ -24,20 +24,32 @@ def register(subparsers) -> None:
         "unavoidable (a proof) or undecided; write the reference trajectory.",
     )
     p.add_argument(
-        "scenario", metavar="SCENARIO", help="scenario file (.toml), builtin:NAME or "
-        "a trajectory file (.npz) whose scenario is classified"
+        "scenario",
+        metavar="SCENARIO",
+        help="scenario file (.toml), builtin:NAME or "
+        "a trajectory file (.npz) whose scenario is classified",
     )
-    p.add_argument("--out", metavar="REF.npz", help="reference trajectory file "
-                   "(default: ./<scenario>_reference.npz)")
+    p.add_argument(
+        "--out",
+        metavar="REF.npz",
+        help="reference trajectory file (default: ./<scenario>_reference.npz)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FIG.png", help="also write a figure")
-    p.add_argument("--set", action="append", metavar="NAME=VALUE",
-                   help="override a docs/method.md §4 parameter (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a docs/method.md §4 parameter (repeatable)",
+    )
     p.add_argument("--params", metavar="PARAMS.toml", help="[params] overrides")
     p.add_argument("--model", choices=MODELS, help="override the USV model")
     p.add_argument("--x64", action="store_true", help="search in float64")
-    p.add_argument("--no-proof", action="store_true",
-                   help="skip the proof of unavoidability (certificate search only)")
+    p.add_argument(
+        "--no-proof",
+        action="store_true",
+        help="skip the proof of unavoidability (certificate search only)",
+    )
     p.set_defaults(run=run, planner=None)
 
 
@@ -59,14 +71,18 @@ def run(args: argparse.Namespace) -> int:
     if plot is not None:
         from ttavo_jax.studies.figures_avoid import reference_figure
 
-        fig = reference_figure(arrays, title=f"{Path(args.scenario).name}: {result.cls}")
+        fig = reference_figure(
+            arrays, title=f"{Path(args.scenario).name}: {result.cls}"
+        )
         write_file(plot, figure_bytes(fig, plot_format), "--plot")
     record = summary_record(result)
     if args.json:
         print(json.dumps(record))
         return 0
     print(f"{args.scenario}: {result.cls} ({result.seconds:.1f} s)")
-    print(f"reference d_bd,min {result.d_bd_min:.3f} m, m_tet,min {result.m_tet_min:.3f} m")
+    print(
+        f"reference d_bd,min {result.d_bd_min:.3f} m, m_tet,min {result.m_tet_min:.3f} m"
+    )
     print(f"argument: {result.proof.get('argument')}")
     print(f"reference trajectory written to {out}")
     if plot is not None:

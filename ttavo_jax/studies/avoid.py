@@ -28,12 +28,16 @@ def obstacle_tracks(scenario: Any, t: np.ndarray) -> dict[str, np.ndarray]:
         k = len(t)
         return {
             "p_obs": np.asarray(obs.position),
-            "v_obs": np.broadcast_to(np.asarray(scenario.obstacles.velocity), (k, n, 2)),
+            "v_obs": np.broadcast_to(
+                np.asarray(scenario.obstacles.velocity), (k, n, 2)
+            ),
             "psi_obs": np.broadcast_to(np.asarray(scenario.obstacles.heading), (k, n)),
         }
 
 
-def reference_arrays(result: Classification, sim: Any, spec: Any) -> dict[str, np.ndarray]:
+def reference_arrays(
+    result: Classification, sim: Any, spec: Any
+) -> dict[str, np.ndarray]:
     """Trajectory-file arrays of the reference trajectory (docs/files.md)."""
     from ttavo_jax.io.trajectory import trajectory_arrays
 

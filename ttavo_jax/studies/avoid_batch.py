@@ -106,8 +106,9 @@ def classify_batch(
         }
     todo = [i for i in range(n) if not data["done"][i]]
     for j, i in enumerate(todo):
-        r = classify(config, params, _take(scenarios, i), n_steps, model,
-                     key=jax.random.key(i))
+        r = classify(
+            config, params, _take(scenarios, i), n_steps, model, key=jax.random.key(i)
+        )
         data["cls"][i], data["argument"][i] = r.cls, r.proof.get("argument", "")
         data["d_bd_min"][i], data["m_tet_min"][i] = r.d_bd_min, r.m_tet_min
         data["seconds"][i], data["done"][i] = r.seconds, True
@@ -142,4 +143,3 @@ def digest_of(*parts: Any) -> str:
     """Short hash of JSON-able parts (sweep hash, physical key)."""
     text = json.dumps([str(p) for p in parts])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-

@@ -38,8 +38,9 @@ def run_avoid_benchmark(n: int, log: Callable[[str], None]) -> dict[str, Any]:
         if done[0] % 50 == 0:
             log(f"  {done[0]}/{n} ({time.perf_counter() - start:.0f} s)")
 
-    data = classify_batch(p.config(), p.params(dtype), scen, sweep.n_steps, p.model,
-                          progress=tick)
+    data = classify_batch(
+        p.config(), p.params(dtype), scen, sweep.n_steps, p.model, progress=tick
+    )
     total = time.perf_counter() - start
     seconds = np.asarray(data["seconds"])
     classes = {c: int((data["cls"] == c).sum()) for c in np.unique(data["cls"])}
@@ -51,11 +52,13 @@ def run_avoid_benchmark(n: int, log: Callable[[str], None]) -> dict[str, Any]:
         "first_s": float(seconds[0]),
         "per_encounter_s": float(seconds[1:].mean()) if n > 1 else float(seconds[0]),
         "per_encounter_max_s": float(seconds.max()),
-        "projected_1000_s": float(seconds[0] + 999 * (seconds[1:].mean()
-                                                      if n > 1 else seconds[0])),
+        "projected_1000_s": float(
+            seconds[0] + 999 * (seconds[1:].mean() if n > 1 else seconds[0])
+        ),
         "classes": classes,
-        "arguments": {a: int((data["argument"] == a).sum())
-                      for a in np.unique(data["argument"])},
+        "arguments": {
+            a: int((data["argument"] == a).sum()) for a in np.unique(data["argument"])
+        },
         "provenance": provenance(),
     }
 
@@ -63,14 +66,16 @@ def run_avoid_benchmark(n: int, log: Callable[[str], None]) -> dict[str, Any]:
 def format_avoid(record: dict[str, Any]) -> str:
     """The record as a few text lines."""
     classes = ", ".join(f"{k} {v}" for k, v in record["classes"].items())
-    return "\n".join([
-        f"avoidability of {record['encounters']} default-sweep encounters "
-        f"({record['n_steps']} steps): {record['total_s']:.1f} s total",
-        f"  first encounter (compilation included) {record['first_s']:.2f} s, then "
-        f"{record['per_encounter_s']:.3f} s per encounter (max "
-        f"{record['per_encounter_max_s']:.2f} s)",
-        f"  projected for 1,000 encounters: {record['projected_1000_s']:.0f} s",
-        f"  classes: {classes}",
-        f"  provenance: {record['provenance'].get('device')}, ttavo_jax "
-        f"{record['provenance'].get('ttavo_jax')}",
-    ])
+    return "\n".join(
+        [
+            f"avoidability of {record['encounters']} default-sweep encounters "
+            f"({record['n_steps']} steps): {record['total_s']:.1f} s total",
+            f"  first encounter (compilation included) {record['first_s']:.2f} s, then "
+            f"{record['per_encounter_s']:.3f} s per encounter (max "
+            f"{record['per_encounter_max_s']:.2f} s)",
+            f"  projected for 1,000 encounters: {record['projected_1000_s']:.0f} s",
+            f"  classes: {classes}",
+            f"  provenance: {record['provenance'].get('device')}, ttavo_jax "
+            f"{record['provenance'].get('ttavo_jax')}",
+        ]
+    )

@@ -61,7 +61,9 @@ def _plan_panel(ax, ref: Mapping[str, Any], run: Mapping[str, Any], title: str) 
         ax.plot(p_obs[:, i, 0], p_obs[:, i, 1], color="0.6", lw=1)
     hrov = np.asarray(ref["p_hrov"])
     ax.plot(hrov[:, 0], hrov[:, 1], "k--", lw=1, label="HROV")
-    ax.plot(ref["p_usv"][:, 0], ref["p_usv"][:, 1], color="tab:green", label="reference")
+    ax.plot(
+        ref["p_usv"][:, 0], ref["p_usv"][:, 1], color="tab:green", label="reference"
+    )
     ax.plot(run["p_usv"][:, 0], run["p_usv"][:, 1], color="tab:red", label="planner")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=9)
@@ -92,14 +94,31 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
         for ax, s in zip(axes, scenarios, strict=True):
             scen = jax.tree.map(lambda x, s=s: np.asarray(x)[s], result.scenarios)
             traj, _ = rollout(p.config(), params, scen, sweep.n_steps, p.model)
-            ref = classify(p.config(), params, scen, sweep.n_steps, p.model,
-                           key=jax.random.key(int(s)), prove=False).reference
-            p_obs = jax.vmap(lambda t, scen=scen: scen.obstacles.position[:, :3]
-                             + t * np.concatenate(
-                                 [scen.obstacles.velocity,
-                                  np.zeros((scen.obstacles.velocity.shape[0], 1))],
-                                 -1))(ref["t"][:, None, None])
-            ref = dict(ref, p_obs=np.asarray(p_obs)[:, np.asarray(scen.obstacles.active)])
+            ref = classify(
+                p.config(),
+                params,
+                scen,
+                sweep.n_steps,
+                p.model,
+                key=jax.random.key(int(s)),
+                prove=False,
+            ).reference
+            p_obs = jax.vmap(
+                lambda t, scen=scen: (
+                    scen.obstacles.position[:, :3]
+                    + t
+                    * np.concatenate(
+                        [
+                            scen.obstacles.velocity,
+                            np.zeros((scen.obstacles.velocity.shape[0], 1)),
+                        ],
+                        -1,
+                    )
+                )
+            )(ref["t"][:, None, None])
+            ref = dict(
+                ref, p_obs=np.asarray(p_obs)[:, np.asarray(scen.obstacles.active)]
+            )
             run = {"p_usv": np.asarray(traj.p_usv)}
             _plan_panel(ax, ref, run, f"scenario {s}: {p.label} vs reference")
     axes[0].set_ylabel("y [m]")

@@ -67,8 +67,14 @@ def _proven_unavoidable(sweep, scen, rows, indices) -> np.ndarray:
     config, params, model = _point_physical(sweep, 0)
     out = np.zeros(len(rows), bool)
     for n, (row, i) in enumerate(zip(rows, indices, strict=True)):
-        r = classify(config, params, _take(scen, row), sweep.n_steps, model,
-                     key=jax.random.key(int(i)))
+        r = classify(
+            config,
+            params,
+            _take(scen, row),
+            sweep.n_steps,
+            model,
+            key=jax.random.key(int(i)),
+        )
         out[n] = r.cls == UNAVOIDABLE
     return out
 
@@ -78,8 +84,12 @@ def generate_avoidable(sweep: Any, indices: Any) -> tuple[Any, Any, np.ndarray]:
     indices = np.asarray(indices)
     attempts = np.zeros(len(indices), np.uint32)
     gen = functools.partial(
-        encounters.generate_batch, sweep.generator, sweep.seed,
-        duration=sweep.duration, dt=sweep.dt, dtype=sweep.dtype,
+        encounters.generate_batch,
+        sweep.generator,
+        sweep.seed,
+        duration=sweep.duration,
+        dt=sweep.dt,
+        dtype=sweep.dtype,
     )
     scen, info = gen(indices)
     rows = np.arange(len(indices))
@@ -129,7 +139,11 @@ def sweep_avoidability(
         config, params, model = _point_physical(sweep, points[0])
         key = physical_key(config, sweep.points[points[0]].values, model)
         data = classify_batch(
-            config, params, result.scenarios, sweep.n_steps, model,
+            config,
+            params,
+            result.scenarios,
+            sweep.n_steps,
+            model,
             cache=Path(out) / f"avoidability_{g}.npz",
             digest=digest_of(sweep.config_hash, key),
             progress=None if bar is None else bar.update,
@@ -142,18 +156,29 @@ def sweep_avoidability(
             cols["d_bd"][j], cols["m_tet"][j] = data["d_bd_min"], data["m_tet_min"]
         record["contradictions"] += contra
         record["upgraded"] += upgraded
-        record["groups"].append({"points": [sweep.points[j].label for j in points],
-                                 "seconds": float(np.sum(data["seconds"]))})
+        record["groups"].append(
+            {
+                "points": [sweep.points[j].label for j in points],
+                "seconds": float(np.sum(data["seconds"])),
+            }
+        )
     if bar is not None:
         bar.close()
     record["seconds"] = time.perf_counter() - start
     if record["contradictions"]:
         import sys
 
-        print(f"warning: {record['contradictions']} encounter(s) classed unavoidable "
-              "although a planner ran safe (a bug: see report.md)", file=sys.stderr)
-    columns = {"avoidability": cls, "reference_d_bd_min": cols["d_bd"],
-               "reference_m_tet_min": cols["m_tet"], "reference_argument": argument}
+        print(
+            f"warning: {record['contradictions']} encounter(s) classed unavoidable "
+            "although a planner ran safe (a bug: see report.md)",
+            file=sys.stderr,
+        )
+    columns = {
+        "avoidability": cls,
+        "reference_d_bd_min": cols["d_bd"],
+        "reference_m_tet_min": cols["m_tet"],
+        "reference_argument": argument,
+    }
     return columns, record
 
 
@@ -182,17 +207,20 @@ def avoidability_summary(inputs: ReportInputs, record: Mapping[str, Any] | None 
         by_type: dict[str, int] = {}
         for s in np.flatnonzero(fails):
             by_type[inputs.encounter[s]] = by_type.get(inputs.encounter[s], 0) + 1
-        points.append({
-            "label": label,
-            "classes": {c: int((cls[j] == c).sum()) for c in CLASSES},
-            "safe_rate": float(safe.mean()),
-            "safe_rate_ci": list(wilson_interval(int(safe.sum()), len(safe))),
-            "safe_rate_avoidable": n_safe_av / n_av if n_av else None,
-            "safe_rate_avoidable_ci": list(wilson_interval(n_safe_av, n_av))
-            if n_av else None,
-            "planner_failures": int(fails.sum()),
-            "planner_failures_by_type": by_type,
-        })
+        points.append(
+            {
+                "label": label,
+                "classes": {c: int((cls[j] == c).sum()) for c in CLASSES},
+                "safe_rate": float(safe.mean()),
+                "safe_rate_ci": list(wilson_interval(int(safe.sum()), len(safe))),
+                "safe_rate_avoidable": n_safe_av / n_av if n_av else None,
+                "safe_rate_avoidable_ci": list(wilson_interval(n_safe_av, n_av))
+                if n_av
+                else None,
+                "planner_failures": int(fails.sum()),
+                "planner_failures_by_type": by_type,
+            }
+        )
     out = {"points": points}
     if record:
         out.update({k: v for k, v in record.items() if k != "groups"})
@@ -222,12 +250,18 @@ def avoidability_section(
         "(docs/avoidability.md).",
     ]
     if "seconds" in summ:
-        lines.append(f"Classification took {summ['seconds']:.0f} s; "
-                     f"{summ.get('upgraded', 0)} undecided encounter(s) became "
-                     "avoidable because a planner ran safe there; planner-safe "
-                     f"encounters classed unavoidable: {summ.get('contradictions', 0)}.")
-    lines += ["", "| point | safe (all) | 95 % CI | safe among avoidable | 95 % CI "
-              "| planner failures (avoidable, unsafe) |", "|---|---|---|---|---|---|"]
+        lines.append(
+            f"Classification took {summ['seconds']:.0f} s; "
+            f"{summ.get('upgraded', 0)} undecided encounter(s) became "
+            "avoidable because a planner ran safe there; planner-safe "
+            f"encounters classed unavoidable: {summ.get('contradictions', 0)}."
+        )
+    lines += [
+        "",
+        "| point | safe (all) | 95 % CI | safe among avoidable | 95 % CI "
+        "| planner failures (avoidable, unsafe) |",
+        "|---|---|---|---|---|---|",
+    ]
     for p in summ["points"]:
         ci_av = p["safe_rate_avoidable_ci"]
         lines.append(
@@ -237,10 +271,13 @@ def avoidability_section(
             + f" | {p['planner_failures']} |"
         )
     lines += ["", *_failure_lines(c, summ["points"][c.ref])]
-    lines += ["", "Read with care: the reference knows the future and ignores the "
-              "planner's rules (heading window, starboard side, speed_min); it shows "
-              "what the vehicle and tether limits allow, not what a planner that only "
-              "observes could do."]
+    lines += [
+        "",
+        "Read with care: the reference knows the future and ignores the "
+        "planner's rules (heading window, starboard side, speed_min); it shows "
+        "what the vehicle and tether limits allow, not what a planner that only "
+        "observes could do.",
+    ]
     if "avoid_failures" in c.figures:
         lines += ["", f"![planner beside the reference]({c.figures['avoid_failures']})"]
     return lines + [""]
@@ -249,23 +286,33 @@ def avoidability_section(
 def _failure_lines(c: report.Context, point: Mapping[str, Any]) -> list[str]:
     inputs, j = c.inputs, c.ref
     by_type = point["planner_failures_by_type"]
-    lines = [f"Planner failures of **{inputs.labels[j]}** (avoidable but unsafe) by "
-             "the primary vessel's encounter type:", "",
-             "| encounter type | failures |", "|---|---|"]
+    lines = [
+        f"Planner failures of **{inputs.labels[j]}** (avoidable but unsafe) by "
+        "the primary vessel's encounter type:",
+        "",
+        "| encounter type | failures |",
+        "|---|---|",
+    ]
     lines += [f"| {t} | {n} |" for t, n in sorted(by_type.items(), key=lambda x: -x[1])]
     worst = worst_failures(inputs, j, 5)
     if len(worst):
         src = inputs.source
         file = "" if not src or src.startswith("<") else f" {src}"
-        lines += ["", "Worst of them (smallest d_bd,min), with the reference's margin:",
-                  "", "| scenario | d_bd,min [m] | reference d_bd,min [m] | export, "
-                  "then classify |", "|---|---|---|---|"]
+        lines += [
+            "",
+            "Worst of them (smallest d_bd,min), with the reference's margin:",
+            "",
+            "| scenario | d_bd,min [m] | reference d_bd,min [m] | export, "
+            "then classify |",
+            "|---|---|---|---|",
+        ]
         ref_d = np.asarray(inputs.extra["reference_d_bd_min"])[j]
         for s in worst:
             lines.append(
                 f"| {s} | {inputs.d_bd_min[j][s]:.2f} | {ref_d[s]:.2f} | "
                 f"`ttavo sweep{file} --export {s} --point {j} --out s{s}.toml && "
-                f"ttavo avoid s{s}.toml` |")
+                f"ttavo avoid s{s}.toml` |"
+            )
     return lines
 
 
@@ -283,13 +330,17 @@ def _lead_lines(c: report.Context) -> list[str]:
     counts = {k: int((cls == k).sum()) for k in CLASSES}
     avoid = cls == AVOIDABLE
     n_av, n_safe = int(avoid.sum()), int((c.inputs.safe[c.ref] & avoid).sum())
-    text = (f"**Avoidability:** {counts['avoidable']} avoidable, "
-            f"{counts['unavoidable']} unavoidable and {counts['undecided']} undecided "
-            "encounters.")
+    text = (
+        f"**Avoidability:** {counts['avoidable']} avoidable, "
+        f"{counts['unavoidable']} unavoidable and {counts['undecided']} undecided "
+        "encounters."
+    )
     if n_av:
         lo, hi = wilson_interval(n_safe, n_av)
-        text += (f" {c.inputs.labels[c.ref]} is safe in {_pct(n_safe / n_av)} of the "
-                 f"avoidable ones (95 % CI {_pct(lo)}–{_pct(hi)}).")
+        text += (
+            f" {c.inputs.labels[c.ref]} is safe in {_pct(n_safe / n_av)} of the "
+            f"avoidable ones (95 % CI {_pct(lo)}–{_pct(hi)})."
+        )
     return [text, ""]
 
 
@@ -306,8 +357,11 @@ def sections(record: Mapping[str, Any]) -> list[report.Section]:
     section follows the headline."""
     first, *rest = report.SECTIONS
     assert first is report.intro_section
-    return [_intro_with_classes, functools.partial(avoidability_section, record=record),
-            *rest]
+    return [
+        _intro_with_classes,
+        functools.partial(avoidability_section, record=record),
+        *rest,
+    ]
 
 
 def failure_figures(result: Any):
