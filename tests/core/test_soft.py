@@ -205,6 +205,7 @@ def _evasive_states(states, config, count):
     return idx[:count], temps
 
 
+@pytest.mark.slow
 def test_check_grads_soft_step(states):
     """The paper configuration (the extensions' gradients: the NaN test below and the
     finite differences of tests/studies/test_tuning.py)."""

@@ -33,6 +33,7 @@ def _code_cells(nb):
     return [c for c in nb.cells if c.cell_type == "code"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_executes_at_smoke_size(name, monkeypatch):
     nb = nbformat.read(NOTEBOOK_DIR / name, as_version=4)

@@ -53,6 +53,7 @@ def swept(tmp_path_factory):
     return result, out
 
 
+@pytest.mark.slow
 def test_columns_summary_and_report(swept):
     result, out = swept
     with open(out / "results.csv") as f:
@@ -76,6 +77,7 @@ def test_columns_summary_and_report(swept):
     assert all(len(v) == 1 for v in by_scen.values())
 
 
+@pytest.mark.slow
 def test_no_planner_safe_encounter_is_other_than_avoidable(swept):
     result, out = swept
     with open(out / "results.csv") as f:
@@ -88,6 +90,7 @@ def test_no_planner_safe_encounter_is_other_than_avoidable(swept):
             assert float(r["reference_m_tet_min"]) > 0
 
 
+@pytest.mark.slow
 def test_cache_resumes_without_reclassifying(swept, monkeypatch):
     result, out = swept
     calls = []
