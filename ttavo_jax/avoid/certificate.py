@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from ttavo_jax.core.geometry import safe_norm, unit
-from ttavo_jax.core.metrics import step_metrics
+from ttavo_jax.core.metrics import METRIC_ITERATIONS, step_metrics
 from ttavo_jax.core.planner import tether_radius
 from ttavo_jax.core.types import Config, Observation, Params, Scenario
 from ttavo_jax.core.vehicles import (
@@ -182,34 +182,14 @@ def score(
         r = tether_radius(config, params, obs, prev[k])
         d3 = safe_norm(ref.p_hrov[k] - ref.p_usv[k])
         dxy = safe_norm(ref.p_hrov[k, :2] - ref.p_usv[k, :2])
-        if iterations is None:
-            m = step_metrics(
-                ref.p_usv[k, :2], true_obs, r, params.hull_radius, ref.L_tet[k], d3, dxy
-            )
-        else:
-            m = _cheap_metrics(
-                ref.p_usv[k, :2], true_obs, r, ref.L_tet[k], d3, iterations
-            )
+        iters = METRIC_ITERATIONS if iterations is None else iterations
+        m = step_metrics(
+            ref.p_usv[k, :2], true_obs, r, params.hull_radius, ref.L_tet[k], d3, dxy,
+            iters,
+        )
         return m.d_bd, m.m_tet, r
 
     return jax.vmap(one)(steps)
-
-
-def _cheap_metrics(usv_xy, obstacles, r, length, d3, iterations):
-    """``step_metrics`` with fewer Newton steps (search only; never a certificate)."""
-    from ttavo_jax.core.geometry import obstacle_signed_distance
-    from ttavo_jax.core.metrics import StepMetrics
-
-    sd = obstacle_signed_distance(
-        usv_xy,
-        obstacles.position[:, :2],
-        obstacles.heading,
-        obstacles.length,
-        obstacles.beam,
-        iterations,
-    )
-    d_bd = jnp.where(obstacles.active, sd - r, jnp.inf)
-    return StepMetrics(d_bd, d_bd, length - d3, d3)
 
 
 def objective(d_bd: jax.Array, m_tet: jax.Array) -> jax.Array:

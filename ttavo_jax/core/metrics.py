@@ -48,15 +48,20 @@ def step_metrics(
     tether_length: jax.Array,
     distance_3d: jax.Array,
     d_xy: jax.Array,
+    iterations: int = METRIC_ITERATIONS,
 ) -> StepMetrics:
-    """Metrics at step k from the true state (docs/method.md §6)."""
+    """Metrics at step k from the true state (docs/method.md §6).
+
+    ``iterations`` (static) is the signed distance's Newton count; only the
+    avoidability search lowers it, to rank maneuvers cheaply (never to score a run).
+    """
     sd = obstacle_signed_distance(
         usv_xy,
         obstacles.position[:, :2],
         obstacles.heading,
         obstacles.length,
         obstacles.beam,
-        METRIC_ITERATIONS,
+        iterations,
     )
     inf = jnp.asarray(jnp.inf, sd.dtype)
     d_bd = jnp.where(obstacles.active, sd - r_tether, inf)

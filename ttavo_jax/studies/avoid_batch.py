@@ -44,7 +44,8 @@ def physical_key(config: Any, params: Mapping[str, float], model: str) -> str:
     return json.dumps(record, sort_keys=True)
 
 
-def _take(tree, i):
+def take(tree: Any, i: int) -> Any:
+    """Row ``i`` of a batched pytree (one encounter) as host arrays."""
     return jax.tree.map(lambda x: np.asarray(x)[i], tree)
 
 
@@ -107,7 +108,7 @@ def classify_batch(
     todo = [i for i in range(n) if not data["done"][i]]
     for j, i in enumerate(todo):
         r = classify(
-            config, params, _take(scenarios, i), n_steps, model, key=jax.random.key(i)
+            config, params, take(scenarios, i), n_steps, model, key=jax.random.key(i)
         )
         data["cls"][i], data["argument"][i] = r.cls, r.proof.get("argument", "")
         data["d_bd_min"][i], data["m_tet_min"][i] = r.d_bd_min, r.m_tet_min

@@ -84,6 +84,8 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
 
     from ttavo_jax.avoid.classify import classify
     from ttavo_jax.sim.rollout import rollout
+    from ttavo_jax.studies.avoid import obstacle_tracks
+    from ttavo_jax.studies.avoid_batch import take
 
     sweep = result.sweep
     p = sweep.points[point]
@@ -92,7 +94,7 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
     with jax.enable_x64(sweep.dtype == "float64"):
         params = p.params(jax.numpy.dtype(sweep.dtype))
         for ax, s in zip(axes, scenarios, strict=True):
-            scen = jax.tree.map(lambda x, s=s: np.asarray(x)[s], result.scenarios)
+            scen = take(result.scenarios, s)
             traj, _ = rollout(p.config(), params, scen, sweep.n_steps, p.model)
             ref = classify(
                 p.config(),
@@ -103,22 +105,9 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
                 key=jax.random.key(int(s)),
                 prove=False,
             ).reference
-            p_obs = jax.vmap(
-                lambda t, scen=scen: (
-                    scen.obstacles.position[:, :3]
-                    + t
-                    * np.concatenate(
-                        [
-                            scen.obstacles.velocity,
-                            np.zeros((scen.obstacles.velocity.shape[0], 1)),
-                        ],
-                        -1,
-                    )
-                )
-            )(ref["t"][:, None, None])
-            ref = dict(
-                ref, p_obs=np.asarray(p_obs)[:, np.asarray(scen.obstacles.active)]
-            )
+            active = np.asarray(scen.obstacles.active)
+            p_obs = obstacle_tracks(scen, ref["t"])["p_obs"][:, active]
+            ref = dict(ref, p_obs=p_obs)
             run = {"p_usv": np.asarray(traj.p_usv)}
             _plan_panel(ax, ref, run, f"scenario {s}: {p.label} vs reference")
     axes[0].set_ylabel("y [m]")

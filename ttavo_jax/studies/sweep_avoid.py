@@ -31,15 +31,12 @@ from ttavo_jax.studies.avoid_batch import (
     digest_of,
     physical_key,
     reconcile,
+    take,
 )
 from ttavo_jax.studies.statistics import ReportInputs, reference_point, wilson_interval
 
 MAX_ATTEMPTS = 8
 FAILURE_FIGURES = 3
-
-
-def _take(tree: Any, i: int) -> Any:
-    return jax.tree.map(lambda x: np.asarray(x)[i], tree)
 
 
 def _point_physical(sweep: Any, j: int) -> tuple[Any, Any, str]:
@@ -70,7 +67,7 @@ def _proven_unavoidable(sweep, scen, rows, indices) -> np.ndarray:
         r = classify(
             config,
             params,
-            _take(scen, row),
+            take(scen, row),
             sweep.n_steps,
             model,
             key=jax.random.key(int(i)),
