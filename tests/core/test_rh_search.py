@@ -42,6 +42,10 @@ def _memory(state, rng, n, replan: bool) -> RhMemory:
         offset=jnp.asarray(rng.uniform(-40, 40, (n, 2))),
         anchor=jnp.asarray(rng.uniform(-20, 20, (n, 2))),
         anchored=jnp.asarray((rng.random(n) < 0.3).astype(float)),
+        offset2=jnp.asarray(rng.uniform(-40, 40, (n, 2))),
+        switch_in=jnp.asarray(
+            np.where(rng.random(n) < 0.5, rh_search.NEVER, rng.uniform(-5, 40, n))
+        ),
         since_replan=jnp.full(n, 5.0 if replan else 0.2),
     )
 
@@ -71,6 +75,8 @@ def test_limits_on_random_states(rng, replan):
     np.testing.assert_array_equal(nxt.tether_length, plan.tether_length)
     since = np.asarray(nxt.since_replan)
     np.testing.assert_allclose(since, DT if replan else 0.2 + DT)
+    if not replan:  # the maneuver's clock runs on between re-plans
+        np.testing.assert_allclose(nxt.switch_in, np.asarray(memory.switch_in) - DT)
 
 
 def test_tether_plan_rates_and_reach():
@@ -142,3 +148,106 @@ def test_tuner_refuses_rh_search():
         parse_tune({"params": {"planner": "rh-search"}}, "t.toml")
     assert info.value.key == "params.planner"
     assert "rh-search" in info.value.message
+
+
+def _obs_straight(dtype=jnp.float64):
+    """One scenario's observation: HROV at the origin heading +x at 1 m/s, no vessel."""
+    state = random_states(np.random.default_rng(0), 1)
+    obs, _ = make_state(state)
+    obs = jax.tree.map(lambda x: x[0], obs)
+    return dataclasses.replace(
+        obs,
+        usv_position=jnp.asarray([0.0, 0.0, 0.0], dtype),
+        hrov_position=jnp.asarray([0.0, 0.0, -15.0], dtype),
+        hrov_velocity=jnp.asarray([1.0, 0.0], dtype),
+        route_direction=jnp.asarray([1.0, 0.0], dtype),
+    )
+
+
+def _maneuver(offset, offset2, switch, anchored=0.0):
+    a = jnp.asarray
+    return rh_search.Maneuvers(
+        a(offset, float), a([0.0, 0.0]), a(anchored), a(offset2, float), a(switch)
+    )
+
+
+def test_two_phase_maneuver_switches_its_target():
+    """Before the switch the path converges on HROV + offset, after it on offset2."""
+    params = Params.create(jnp.float64).replace(rh_horizon=jnp.asarray(90.0))
+    obs = _obs_straight()
+    m = _maneuver([0.0, 10.0], [0.0, -10.0], 40.0)
+    t, usv, hrov = rh_search.predict_path(params, obs, m)
+    rel = np.asarray(usv - hrov)
+    t = np.asarray(t)
+    first, second = rel[(t > 30) & (t < 40)], rel[t > 75]
+    assert len(first) and len(second)
+    np.testing.assert_allclose(
+        first, np.broadcast_to([0.0, 10.0], first.shape), atol=0.5
+    )
+    np.testing.assert_allclose(
+        second, np.broadcast_to([0.0, -10.0], second.shape), atol=0.5
+    )
+    one = _maneuver([0.0, 10.0], [0.0, -10.0], rh_search.NEVER)
+    _, usv1, _ = rh_search.predict_path(params, obs, one)
+    rel1 = np.asarray(usv1 - hrov)[t > 30]
+    np.testing.assert_allclose(rel1, np.broadcast_to([0.0, 10.0], rel1.shape), atol=0.5)
+    # Speed limit along the prediction.
+    speed = np.linalg.norm(np.diff(np.asarray(usv), axis=0), axis=-1) / (t[1] - t[0])
+    assert np.all(speed <= float(params.speed_max) + 1e-9)
+
+
+def test_refinement_perturbs_the_best_and_is_deterministic():
+    from ttavo_jax.core import rh_refine
+
+    params = Params.create(jnp.float64)
+    obs = _obs_straight()
+    memory = RhMemory.initial(params, jnp.asarray([1.0, 0.0]))
+    pool = rh_search.candidates(obs, memory)
+    c = pool.offset.shape[0]
+    order = -jnp.arange(c, dtype=float)  # the first E are the best
+    draws = rh_refine.design(jnp.float64)
+    hrov = obs.hrov_position[:2]
+    new = rh_refine.perturb(pool, order, 0, hrov, params.rh_horizon, draws)
+    again = rh_refine.perturb(pool, order, 0, hrov, params.rh_horizon, draws)
+    e, s = rh_refine.REFINE_ELITES, rh_refine.REFINE_SAMPLES
+    assert new.offset.shape == (e * s, 2)
+    jax.tree.map(np.testing.assert_array_equal, new, again)
+    switch = np.asarray(new.switch).reshape(e, s)
+    assert np.all(switch[:, 0] == rh_refine.NEVER)  # one one-phase sample per elite
+    assert np.all((switch[:, 1:] > 0) & (switch[:, 1:] < float(params.rh_horizon)))
+    # Perturbations stay near their elite (a few σ).
+    base = np.asarray(pool.offset[:e])[:, None]
+    near = np.linalg.norm(np.asarray(new.offset).reshape(e, s, 2) - base, axis=-1)
+    assert np.all(near < 5 * rh_refine.REFINE_STEP_M[0])
+
+
+def test_replan_picks_a_safe_maneuver_when_one_exists():
+    """A vessel parked on the HROV's track: tracking it is unsafe, the plan is not."""
+    params = Params.create(jnp.float64)
+    obs = _obs_straight()
+    obstacles = jax.tree.map(lambda x: x, obs.obstacles)
+    n = obstacles.active.shape[0]
+    position = np.zeros((n, 3))
+    position[0, :2] = [40.0, 0.0]
+    obstacles = dataclasses.replace(
+        obstacles,
+        position=jnp.asarray(position),
+        velocity=jnp.zeros((n, 2)),
+        heading=jnp.zeros(n),
+        length=jnp.full(n, 10.0),
+        beam=jnp.full(n, 3.0),
+        draft=jnp.full(n, 1.0),
+        active=jnp.arange(n) == 0,
+    )
+    obs = dataclasses.replace(obs, obstacles=obstacles)
+    memory = RhMemory.initial(params, jnp.asarray([1.0, 0.0]))
+    chosen, best, _ = rh_search.choose(CONFIG, params, obs, memory, DT)
+    track = _maneuver([0.0, 0.0], [0.0, 0.0], rh_search.NEVER)
+    m_track, _, _ = rh_search.predicted_margins(CONFIG, params, obs, memory, track, DT)
+    m_best, _, _ = rh_search.predicted_margins(
+        CONFIG, params, obs, memory, rh_search.maneuver_of(chosen), DT
+    )
+    assert float(m_track) < 0 < float(m_best)
+    # The chosen one ties with the best (capped margins within the tolerance).
+    cap = float(params.rh_margin_cap)
+    assert float(m_best) >= min(float(best), cap) - rh_search.MARGIN_TOL - 1e-9

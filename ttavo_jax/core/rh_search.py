@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from ttavo_jax.core import rh_refine
 from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.guidance import los_nominal
 from ttavo_jax.core.metrics import step_metrics
@@ -66,9 +67,11 @@ class RhMemory:
         tether_length: () m, L_tet^{t−Δt}.
         heading_cmd: () rad, ψ_cmd^{t−Δt}.
         separation_dir: (2,) unused by rh-search (kept for the loop's memory layout).
-        offset: (2,) m, target offset from the HROV (world frame).
-        anchor: (2,) m, target point when ``anchored``.
+        offset: (2,) m, target offset from the HROV (world frame), first phase.
+        anchor: (2,) m, first-phase target point when ``anchored``.
         anchored: () 1.0 → track ``anchor`` ("wait"); 0.0 → HROV + ``offset``.
+        offset2: (2,) m, second-phase offset from the HROV.
+        switch_in: () s, time until the second phase (≤ 0: in it; ``NEVER``: none).
         since_replan: () s, time since the last re-plan.
     """
 
@@ -78,6 +81,8 @@ class RhMemory:
     offset: jax.Array
     anchor: jax.Array
     anchored: jax.Array
+    offset2: jax.Array
+    switch_in: jax.Array
     since_replan: jax.Array
 
     @classmethod
@@ -93,6 +98,8 @@ class RhMemory:
             offset=zero2,
             anchor=zero2,
             anchored=jnp.zeros_like(length),
+            offset2=zero2,
+            switch_in=jnp.full_like(length, NEVER),
             since_replan=jnp.full_like(length, NEVER),
         )
 
@@ -103,7 +110,7 @@ class RhPlan:
     """One rh-search step's output; the attributes the loop and the recorder read.
 
     ``pre`` is the plan itself, so ``plan.pre.v_nom`` etc. read as for the hard
-    planner's :class:`sim.rollout.BatchPlan`.
+    planner's :class:`sim.batch_planner.BatchPlan`.
     """
 
     velocity_cmd: jax.Array  # (2,) m/s, water-relative command
@@ -126,11 +133,17 @@ class RhPlan:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Maneuvers:
-    """C candidate maneuvers (leading axis C; see :class:`RhMemory` for the fields)."""
+    """C candidate maneuvers (leading axis C; see :class:`RhMemory` for the fields).
+
+    A maneuver tracks its first target (``offset`` from the HROV, or ``anchor`` when
+    ``anchored``) until ``switch`` seconds from now, then HROV + ``offset2``.
+    """
 
     offset: jax.Array  # (C, 2) m
     anchor: jax.Array  # (C, 2) m
     anchored: jax.Array  # (C,)
+    offset2: jax.Array  # (C, 2) m
+    switch: jax.Array  # (C,) s from now; NEVER for one-phase maneuvers
 
 
 def candidates(obs: Observation, memory: RhMemory) -> Maneuvers:
@@ -155,7 +168,9 @@ def candidates(obs: Observation, memory: RhMemory) -> Maneuvers:
     n = offset.shape[0]
     anchor = jnp.broadcast_to(usv_xy, (n, 2)).at[0].set(memory.anchor)
     anchored = jnp.zeros(n, dtype).at[0].set(memory.anchored).at[2].set(1.0)
-    return Maneuvers(offset, anchor, anchored)
+    offset2 = offset.at[0].set(memory.offset2)
+    switch = jnp.full(n, NEVER, dtype).at[0].set(memory.switch_in)
+    return Maneuvers(offset, anchor, anchored, offset2, switch)
 
 
 def track_velocity(
@@ -163,13 +178,17 @@ def track_velocity(
     position: jax.Array,
     hrov_xy: jax.Array,
     hrov_velocity: jax.Array,
-    offset: jax.Array,
-    anchor: jax.Array,
-    anchored: jax.Array,
+    m: Maneuvers,
+    elapsed: ArrayLike,
 ) -> jax.Array:
-    """(2,) m/s, the tracking law v_feed + k·(target − p) clipped to ``speed_max``."""
-    wait = anchored > 0.5
-    target = jnp.where(wait, anchor, hrov_xy + offset)
+    """(2,) m/s, the tracking law v_feed + k·(target − p) clipped to ``speed_max``.
+
+    ``m`` is one maneuver (no leading axis); ``elapsed`` s from the plan's start
+    selects its phase (the second from ``m.switch`` on).
+    """
+    second = elapsed >= m.switch
+    wait = (m.anchored > 0.5) & ~second
+    target = jnp.where(wait, m.anchor, hrov_xy + jnp.where(second, m.offset2, m.offset))
     feed = jnp.where(wait, 0.0, 1.0) * hrov_velocity
     desired = feed + params.rh_tracking_gain * (target - position)
     speed = safe_norm(desired)
@@ -178,7 +197,7 @@ def track_velocity(
 
 
 def predict_path(
-    params: Params, obs: Observation, offset, anchor, anchored
+    params: Params, obs: Observation, m: Maneuvers
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Predicted USV and HROV positions of one maneuver at the coarse samples.
 
@@ -191,13 +210,12 @@ def predict_path(
     t = h * jnp.arange(RH_SAMPLES, dtype=dtype)
     hrov = obs.hrov_position[:2] + t[:, None] * obs.hrov_velocity
 
-    def step(p, hrov_j):
-        v = track_velocity(
-            params, p, hrov_j, obs.hrov_velocity, offset, anchor, anchored
-        )
+    def step(p, inputs):
+        hrov_j, t_j = inputs
+        v = track_velocity(params, p, hrov_j, obs.hrov_velocity, m, t_j)
         return p + h * v, p
 
-    _, usv = jax.lax.scan(step, obs.usv_position[:2], hrov)
+    _, usv = jax.lax.scan(step, obs.usv_position[:2], (hrov, t))
     return t, usv, hrov
 
 
@@ -253,7 +271,7 @@ def predicted_margins(
     d_bd and m_tet at each coarse sample use ``metrics.step_metrics`` with
     ``planner.tether_radius`` from L of the previous sample, as the metrics do.
     """
-    t, usv, hrov = predict_path(params, obs, m.offset, m.anchor, m.anchored)
+    t, usv, hrov = predict_path(params, obs, m)
     depth = obs.usv_position[2] - obs.hrov_position[2]
     d_xy = safe_norm(usv - hrov)
     d3 = jnp.sqrt(d_xy**2 + depth**2)
@@ -278,10 +296,28 @@ def predicted_margins(
 def choose(
     config: Config, params: Params, obs: Observation, memory: RhMemory, dt: ArrayLike
 ) -> tuple[RhMemory, jax.Array, jax.Array]:
-    """Re-plan: the new maneuver in ``memory``, best margin (), in-risk mask (N,)."""
-    cands = candidates(obs, memory)
-    score = functools.partial(predicted_margins, config, params, obs, memory, dt=dt)
-    margin, cost, d_bd_min = jax.vmap(score)(cands)
+    """Re-plan: the new maneuver in ``memory``, best margin (), in-risk mask (N,).
+
+    The fixed candidates are scored, then refined (``rh_refine``) around the best;
+    the selection runs over all of them (index 0 stays the current maneuver).
+    """
+    pool = candidates(obs, memory)
+    score = jax.vmap(
+        functools.partial(predicted_margins, config, params, obs, memory, dt=dt)
+    )
+    margin, cost, d_bd_min = score(pool)
+    draws = rh_refine.design(margin.dtype)
+    for r in range(rh_refine.rounds()):
+        order = rh_refine.rank(margin, cost, params.rh_margin_cap)
+        new = rh_refine.perturb(
+            pool, order, r, obs.hrov_position[:2], params.rh_horizon, draws
+        )
+        scored = score(new)
+        pool = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), pool, new)
+        margin, cost, d_bd_min = (
+            jnp.concatenate([a, b])
+            for a, b in zip((margin, cost, d_bd_min), scored, strict=True)
+        )
     capped = jnp.minimum(margin, params.rh_margin_cap)
     best = jnp.max(capped)
     switch = jnp.where(jnp.arange(cost.shape[0]) == 0, 0.0, params.rh_switch_cost)
@@ -289,9 +325,11 @@ def choose(
     i = jnp.argmin(total)
     chosen = dataclasses.replace(
         memory,
-        offset=cands.offset[i],
-        anchor=cands.anchor[i],
-        anchored=cands.anchored[i],
+        offset=pool.offset[i],
+        anchor=pool.anchor[i],
+        anchored=pool.anchored[i],
+        offset2=pool.offset2[i],
+        switch_in=pool.switch[i],
     )
     return chosen, jnp.max(margin), d_bd_min[i] <= params.rh_margin_cap
 
@@ -307,20 +345,11 @@ def act(
 ) -> tuple[RhPlan, RhMemory]:
     """Track ``memory``'s maneuver this step; tether from its predicted schedule."""
     usv_xy, hrov_xy = obs.usv_position[:2], obs.hrov_position[:2]
-    v = track_velocity(
-        params,
-        usv_xy,
-        hrov_xy,
-        obs.hrov_velocity,
-        memory.offset,
-        memory.anchor,
-        memory.anchored,
-    )
+    m = maneuver_of(memory)
+    v = track_velocity(params, usv_xy, hrov_xy, obs.hrov_velocity, m, 0.0)
     speed = safe_norm(v)
     heading = jnp.where(speed > 1e-6, jnp.arctan2(v[1], v[0]), memory.heading_cmd)
-    _, usv, hrov = predict_path(
-        params, obs, memory.offset, memory.anchor, memory.anchored
-    )
+    _, usv, hrov = predict_path(params, obs, m)
     depth = obs.usv_position[2] - obs.hrov_position[2]
     d3_path = jnp.sqrt(jnp.sum((usv - hrov) ** 2, -1) + depth**2)
     length = tether_plan(params, memory.tether_length, d3_path, dt)[0]
@@ -330,7 +359,9 @@ def act(
     v_nom, _, _ = los_nominal(
         obs.usv_position, obs.hrov_position, obs.route_direction, params
     )
-    tracking = (memory.anchored < 0.5) & jnp.all(memory.offset == 0)
+    second = memory.switch_in <= 0
+    current = jnp.where(second, memory.offset2, memory.offset)
+    tracking = (second | (memory.anchored < 0.5)) & jnp.all(current == 0)
     plan = RhPlan(
         velocity_cmd=v,
         heading_cmd=heading,
@@ -346,8 +377,20 @@ def act(
         pre_empty=best_margin <= 0,
         window_overflow=jnp.zeros((), bool),
     )
-    nxt = dataclasses.replace(memory, tether_length=length, heading_cmd=heading)
+    nxt = dataclasses.replace(
+        memory,
+        tether_length=length,
+        heading_cmd=heading,
+        switch_in=memory.switch_in - dt,
+    )
     return plan, nxt
+
+
+def maneuver_of(memory: RhMemory) -> Maneuvers:
+    """The memory's maneuver as one :class:`Maneuvers` entry (no leading axis)."""
+    return Maneuvers(
+        memory.offset, memory.anchor, memory.anchored, memory.offset2, memory.switch_in
+    )
 
 
 def due(params: Params, memory: RhMemory, dt: ArrayLike) -> jax.Array:

@@ -156,7 +156,7 @@ class Params:
     weight_speed: jax.Array = 0.0  # w3 (extension; paper: 0)
     # rh-search only (core/rh_search.py, docs/rh_search.md); unused by the VO planners.
     replan_period: jax.Array = 1.0  # s, time between maneuver searches
-    rh_horizon: jax.Array = 60.0  # s, prediction horizon (60 coarse steps)
+    rh_horizon: jax.Array = 90.0  # s, prediction horizon (60 coarse steps)
     rh_margin_cap: jax.Array = 5.0  # m, predicted margins above this tie
     rh_tracking_gain: jax.Array = 0.5  # 1/s, target-tracking gain
     rh_switch_cost: jax.Array = 1.0  # m, cost of leaving the current maneuver
