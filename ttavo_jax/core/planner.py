@@ -22,7 +22,6 @@ from ttavo_jax.core.tether import (
     released_length,
     separation,
     separation_rate_limit,
-    tether_excess,
     update_length,
 )
 from ttavo_jax.core.types import (
@@ -231,6 +230,23 @@ def window_candidates(
     return velocities, index, admissible, overflow
 
 
+def window_components(
+    config: Config, params: Params, heading_nom: jax.Array, heading_prev: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """:func:`window_candidates` with the velocities as flat components.
+
+    Returns:
+        (v_x (n_c·n_u,) m/s, v_y (n_c·n_u,) m/s, heading-major like the grid; fan
+        positions, admissible headings, overflow as :func:`window_candidates`).
+        Candidates flat on the last axis keep XLA's CPU code vectorised.
+    """
+    velocities, index, admissible, overflow = window_candidates(
+        config, params, heading_nom, heading_prev
+    )
+    flat = velocities.reshape(-1, 2)
+    return flat[:, 0], flat[:, 1], index, admissible, overflow
+
+
 def command_heading(velocity: jax.Array, fallback: jax.Array) -> jax.Array:
     """() rad, atan2 of a (2,) command; ``fallback`` (ψ_cmd_prev) where it is zero.
 
@@ -280,9 +296,8 @@ def evade(
     outside V_adm); ``window_overflow`` reports a too small window (the caller sizes
     it from the parameters, see :func:`window_size`).
     """
-    velocities, index, admissible_h, overflow = window_candidates(
-        config, params, pre.heading_nom, memory.heading_cmd
-    )
+    window = window_components(config, params, pre.heading_nom, memory.heading_cmd)
+    velocities = jnp.stack(window[:2], -1)
     clear = velocity_clearance(
         config,
         params,
@@ -294,12 +309,55 @@ def evade(
         pre.r_disc,
         velocities,
     )
-    forb = forbidden(config, clear, pre.in_risk)  # (n_c, n_u)
-    admissible = jnp.broadcast_to(admissible_h[:, None], forb.shape)
+    forb = forbidden(config, clear, pre.in_risk)  # (n_c·n_u,)
+    worst = None
+    if config.emergency == "max-clearance":
+        worst = jnp.min(jnp.where(pre.in_risk, clear, jnp.inf), axis=-1)
+    return select(config, params, obs, pre, window, forb, worst)
+
+
+def _flat_excess(vx, vy, separation_dir, hrov_velocity, c_xy):
+    """``tether.tether_excess`` of candidates given by components (M,)."""
+    ex, ey = separation_dir[0], separation_dir[1]
+    return (vx - hrov_velocity[0]) * ex + (vy - hrov_velocity[1]) * ey - c_xy
+
+
+def _flat_cost(params, vx, vy, v_nom, v_usv):
+    """:func:`selection_cost` of candidates given by components (M,)."""
+    dx, dy = vx - v_nom[0], vy - v_nom[1]
+    j = params.weight_tracking * (dx * dx + dy * dy)
+    dx, dy = vx - v_usv[0], vy - v_usv[1]
+    j = j + params.weight_smoothness * (dx * dx + dy * dy)
+    sq = vx * vx + vy * vy
+    ok = sq > 0
+    speed = jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    return j + params.weight_speed * (speed - safe_norm(v_nom)) ** 2
+
+
+def select(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    pre: Prelude,
+    window: tuple[jax.Array, jax.Array, jax.Array, jax.Array],
+    forb: jax.Array,
+    worst: jax.Array | None,
+) -> Evasion:
+    """V_adm, V_pre, V_safe and eq. (select) from V_forb on the window.
+
+    Args:
+        window: :func:`window_components` of this step.
+        forb: (n_c·n_u,) bool, V_forb on the window.
+        worst: (n_c·n_u,) m, the smallest clearance over I_risk, only for
+            ``emergency = "max-clearance"`` (else None).
+    """
+    vx, vy, index, admissible_h, overflow = window
+    shape = (index.shape[0], vx.shape[0] // index.shape[0])
+    admissible = jnp.broadcast_to(admissible_h[:, None], shape).reshape(-1)
     pre_set = admissible & ~forb
-    excess = tether_excess(velocities, pre.separation_dir, obs.hrov_velocity, pre.c_xy)
+    excess = _flat_excess(vx, vy, pre.separation_dir, obs.hrov_velocity, pre.c_xy)
     safe = jnp.where(pre.release, pre_set & (excess <= 0), pre_set)
-    cost = selection_cost(params, velocities, pre.v_nom, obs.usv_velocity)
+    cost = _flat_cost(params, vx, vy, pre.v_nom, obs.usv_velocity)
     choice = safe
     if config.tether_constraint == "soft":
         soft = pre.release & jnp.any(pre_set) & ~jnp.any(safe)
@@ -308,19 +366,20 @@ def evade(
             soft, SOFT_TETHER_WEIGHT * jnp.maximum(excess, 0.0), 0.0
         )
     best, has_choice = _argmin_where(choice, cost)
-    flat_v = velocities.reshape(-1, 2)
+    flat_v = jnp.stack([vx, vy], -1)
     velocity = flat_v[best]
 
     # Emergency command (eq. select, third case; docs/method.md §3 ``emergency``).
     v_emergency = jnp.zeros(2, flat_v.dtype)
     if config.emergency == "max-clearance":
-        worst = jnp.min(jnp.where(pre.in_risk, clear, jnp.inf), axis=-1)
         score = jnp.where(admissible, worst, -jnp.inf)
         ties = admissible & (score >= jnp.max(score))
         tie_index, any_admissible = _argmin_where(ties, cost)
         v_emergency = jnp.where(any_admissible, flat_v[tie_index], v_emergency)
     velocity = jnp.where(has_choice, velocity, v_emergency)
-    return Evasion(velocity, has_choice, forb, index, overflow, ~jnp.any(pre_set))
+    return Evasion(
+        velocity, has_choice, forb.reshape(shape), index, overflow, ~jnp.any(pre_set)
+    )
 
 
 def finish(

@@ -39,7 +39,7 @@ from ttavo_jax.core.geometry import (
 from ttavo_jax.core.types import Config, Obstacles, Params
 
 
-def segment_clearance_xy(
+def segment_terms_xy(
     r0x: ArrayLike,
     r0y: ArrayLike,
     wx: ArrayLike,
@@ -47,12 +47,16 @@ def segment_clearance_xy(
     horizon: ArrayLike,
     a: ArrayLike,
     b: ArrayLike,
-    radius: ArrayLike,
     sd0: ArrayLike,
-    iterations: int = 3,
-    bisections: int = 5,
-) -> jax.Array:
-    """:func:`segment_clearance` on separate components (all broadcast together)."""
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The closed-form part of :func:`segment_clearance_xy` (all broadcast together).
+
+    Returns:
+        (enters (…) bool, inside_value (…) m, near_value (…) m, end-point x (…) m,
+        end-point y (…) m): when the segment enters D_obs the clearance is
+        inside_value − radius; otherwise it is min(near_value, sd(end-point)) − radius,
+        near_value = min(sd0, the line's interior minimum).
+    """
     r0x, r0y, wx, wy = (jnp.asarray(v) for v in (r0x, r0y, wx, wy))
     q0x, q0y, q1x, q1y = r0x / a, r0y / b, wx / a, wy / b
     qa = q1x * q1x + q1y * q1y
@@ -66,9 +70,6 @@ def segment_clearance_xy(
     enters = rho_min <= 1.0  # touching counts: clearance −radius
     inside_value = (rho_min - 1.0) * jnp.minimum(a, b)
 
-    sd_end = ellipse_foot(
-        r0x + horizon * wx, r0y + horizon * wy, a, b, iterations, bisections
-    )[0]
     speed_sq = wx * wx + wy * wy
     w_ok = speed_sq > 0
     speed = jnp.sqrt(jnp.where(w_ok, speed_sq, 1.0))
@@ -84,11 +85,64 @@ def segment_clearance_xy(
     # the horizon.
     touch_tol = 1e-5 * (jnp.abs(s) + support)
     interior = w_ok & (line_dist >= -touch_tol) & (tau_star > 0) & (tau_star < horizon)
-    outside_value = jnp.minimum(
-        jnp.minimum(sd0, sd_end),
-        jnp.where(interior, jnp.maximum(line_dist, 0.0), jnp.inf),
+    near_value = jnp.minimum(
+        sd0, jnp.where(interior, jnp.maximum(line_dist, 0.0), jnp.inf)
     )
+    return enters, inside_value, near_value, r0x + horizon * wx, r0y + horizon * wy
+
+
+def segment_clearance_xy(
+    r0x: ArrayLike,
+    r0y: ArrayLike,
+    wx: ArrayLike,
+    wy: ArrayLike,
+    horizon: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    radius: ArrayLike,
+    sd0: ArrayLike,
+    iterations: int = 3,
+    bisections: int = 5,
+) -> jax.Array:
+    """:func:`segment_clearance` on separate components (all broadcast together)."""
+    enters, inside_value, near_value, ex, ey = segment_terms_xy(
+        r0x, r0y, wx, wy, horizon, a, b, sd0
+    )
+    sd_end = ellipse_foot(ex, ey, a, b, iterations, bisections)[0]
+    outside_value = jnp.minimum(near_value, sd_end)
     return jnp.where(enters, inside_value, outside_value) - radius
+
+
+def endpoint_bounds(
+    px: ArrayLike, py: ArrayLike, a: ArrayLike, b: ArrayLike
+) -> tuple[jax.Array, jax.Array]:
+    """Cheap lower and upper bounds (…) m of dist(p, D_obs) for p outside the ellipse.
+
+    docs/method.md §2 (VO screening). From the radial point of the ellipse one Newton
+    step on the foot angle gives a boundary point x = (a cos θ, b sin θ) with outward
+    normal n: |p − x| is an upper bound (x ∈ ∂D_obs) and n·(p − x) a lower bound
+    (the support line at x separates p from the convex D_obs). Both are exact at the
+    true foot point; after one step their gap is of second order. No iteration, no
+    transcendental function. Not meaningful for p inside (callers only use it for
+    segments that stay outside).
+    """
+    px, py = jnp.asarray(px), jnp.asarray(py)
+    gx, gy = px / a, py / b
+    rho = safe_sqrt(gx * gx + gy * gy)
+    inv = 1.0 / jnp.where(rho > 0, rho, 1.0)
+    c, s = jnp.where(rho > 0, gx * inv, 1.0), gy * inv
+    k = (a - b) * (a + b)
+    f = k * s * c - a * px * s + b * py * c
+    slope = k * (c * c - s * s) - a * px * c - b * py * s
+    step = jnp.where(slope < 0, -f / jnp.where(slope < 0, slope, -1.0), 0.0)
+    step = jnp.clip(step, -0.5, 0.5)
+    norm = 1.0 / jnp.sqrt(1.0 + step * step)
+    c, s = (c - step * s) * norm, (s + step * c) * norm
+    dx, dy = px - a * c, py - b * s
+    upper = safe_sqrt(dx * dx + dy * dy)
+    nx, ny = c / a, s / b
+    lower = (nx * dx + ny * dy) / jnp.sqrt(nx * nx + ny * ny)
+    return lower, upper
 
 
 def segment_clearance(
@@ -239,6 +293,114 @@ def velocity_clearance(
         config.vo_bisections,
     )  # (N, M)
     return clear.T.reshape(lead + (clear.shape[0],))
+
+
+SCREEN_SLACK = 1e-3  # m; > the error of the end-point distance at the defaults
+
+
+def relative_velocity(
+    vx: ArrayLike,
+    vy: ArrayLike,
+    obstacle_velocity: ArrayLike,
+    obstacle_heading: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
+    """(…) components of v − v_obs in the frame of one obstacle, as
+    :func:`velocity_clearance` computes them (the same operations, the same bits)."""
+    ov = jnp.asarray(obstacle_velocity)
+    wx, wy = jnp.asarray(vx) - ov[0], jnp.asarray(vy) - ov[1]
+    c, s = jnp.cos(obstacle_heading), jnp.sin(obstacle_heading)
+    return c * wx + s * wy, -s * wx + c * wy
+
+
+def screened_forbidden(
+    config: Config,
+    params: Params,
+    r0: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    sd0: ArrayLike,
+    r_disc: ArrayLike,
+    obstacle_velocity: ArrayLike,
+    obstacle_heading: ArrayLike,
+    vx: ArrayLike,
+    vy: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
+    """V_obs of ONE obstacle without the end-point iteration, where bounds decide it.
+
+    docs/method.md §2 (VO screening). Every term of :func:`segment_clearance_xy` but
+    the end-point distance is computed as there (the same bits); the end-point
+    distance is replaced by :func:`endpoint_bounds` widened by ``SCREEN_SLACK``
+    (+ 1e-5 relative), which is larger than the iteration's error, so a candidate the
+    bounds decide is decided as by ``clearance ≤ vo_margin``. The rest are flagged
+    ``undecided``; the caller evaluates them with :func:`segment_clearance_xy`.
+
+    Args:
+        r0: (2,) m, the USV in the obstacle frame; a, b, sd0, r_disc: () m.
+        obstacle_velocity: (2,) m/s; obstacle_heading: () rad.
+        vx, vy: (…) m/s, the candidates' components.
+
+    Returns:
+        (forbidden (…) bool, valid where not undecided; undecided (…) bool).
+    """
+    r0 = jnp.asarray(r0)
+    wx, wy = relative_velocity(vx, vy, obstacle_velocity, obstacle_heading)
+    enters, inside_value, near_value, ex, ey = segment_terms_xy(
+        r0[0], r0[1], wx, wy, params.horizon, a, b, sd0
+    )
+    lower, upper = endpoint_bounds(ex, ey, a, b)
+    slack = SCREEN_SLACK + 1e-5 * (jnp.abs(ex) + jnp.abs(ey))
+    margin = config.vo_margin
+    near = near_value - r_disc <= margin
+    end_forbidden = upper + slack - r_disc <= margin
+    end_clear = lower - slack - r_disc > margin
+    forb = jnp.where(enters, inside_value - r_disc <= margin, near | end_forbidden)
+    undecided = ~enters & ~near & ~end_forbidden & ~end_clear
+    return forb, undecided
+
+
+def obstacle_forbidden(
+    config: Config,
+    params: Params,
+    r0: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    sd0: ArrayLike,
+    r_disc: ArrayLike,
+    obstacle_velocity: ArrayLike,
+    obstacle_heading: ArrayLike,
+    vx: ArrayLike,
+    vy: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
+    """(forbidden (…) bool, clearance (…) m) of ONE obstacle, as
+    :func:`velocity_clearance` and :func:`forbidden` give them (arguments as
+    :func:`screened_forbidden`)."""
+    r0 = jnp.asarray(r0)
+    wx, wy = relative_velocity(vx, vy, obstacle_velocity, obstacle_heading)
+    clear = segment_clearance_xy(
+        r0[0],
+        r0[1],
+        wx,
+        wy,
+        params.horizon,
+        a,
+        b,
+        r_disc,
+        sd0,
+        config.vo_newton_iterations,
+        config.vo_bisections,
+    )
+    return clear <= config.vo_margin, clear
+
+
+def screen_applies(config: Config) -> bool:
+    """Whether :func:`screened_forbidden` may replace the iteration for ``config``:
+    the end-point steps are at least the defaults (error < ``SCREEN_SLACK``) and no
+    option needs the clearance values (``emergency = "max-clearance"``)."""
+    return (
+        config.vo_newton_iterations >= 3
+        and config.vo_bisections >= 5
+        and config.emergency != "max-clearance"
+    )
 
 
 def forbidden(config: Config, clearance: ArrayLike, in_risk: ArrayLike) -> jax.Array:

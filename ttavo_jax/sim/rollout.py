@@ -4,13 +4,9 @@ Each step k (t_k = kΔt): the planner sees the state at t_k, then the USV, the H
 the obstacles move by Δt; the step is ``loop.closed_loop_step``, shared with the soft
 rollout, with the hard planner of :func:`batch_planner` passed in.
 
-The engine runs a batch of B scenarios, each with its own parameter point, and splits
-each planner step in two (``planner.prelude`` / ``planner.evade``): the cheap prelude
-decides for every scenario whether v_nom is safe; only the scenarios where it is not
-need the candidate grid. Under ``vmap`` a ``cond`` would evaluate the grid for all of
-them, so the engine compacts instead: it gathers the scenarios that need the grid into
-slots of ``capacity`` and loops over as many rounds as needed (exact for any capacity).
-The per-scenario kernels stay vmapped, one scenario each.
+The hard planner's batch engine (the prelude for every scenario, the candidate grid
+only where v_nom is forbidden, compacted over (scenario, obstacle) pairs) is
+``sim/batch_planner.py``; the per-scenario kernels stay vmapped, one scenario each.
 """
 
 from __future__ import annotations
@@ -22,12 +18,13 @@ import jax
 import jax.numpy as jnp
 
 from ttavo_jax.core.geometry import unit
-from ttavo_jax.core.loop import LoopStep, PlanFn, closed_loop_step, initial_state
+from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_state
 from ttavo_jax.core.metrics import RunMetrics
-from ttavo_jax.core.planner import Prelude, evade, finish, prelude, window_size
+from ttavo_jax.core.planner import window_size
 from ttavo_jax.core.rh_search import RhMemory, rh_batch_planner
 from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
 from ttavo_jax.core.vehicles import UsvState
+from ttavo_jax.sim.batch_planner import batch_planner
 
 
 @jax.tree_util.register_dataclass
@@ -85,100 +82,6 @@ def initial_carry(params: Params, scenario: Scenario, rh_search: bool = False) -
         memory = RhMemory.initial(params, -memory.separation_dir)
     n = scenario.obstacles.length.shape[0]
     return Carry(usv, memory, RunMetrics.empty(n, scenario.usv_position.dtype))
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class BatchPlan:
-    """The hard planner's decisions for a batch of B scenarios (leading axis B).
-
-    Attributes:
-        pre: the :class:`planner.Prelude` of every scenario.
-        velocity_cmd: (B, 2) m/s; heading_cmd: (B,) rad; speed_cmd: (B,) m/s.
-        mode: (B,) int32.
-        pre_empty: (B,) bool, V_pre empty (False where v_nom was safe).
-        window_overflow: (B,) bool.
-    """
-
-    pre: Prelude
-    velocity_cmd: jax.Array
-    heading_cmd: jax.Array
-    speed_cmd: jax.Array
-    mode: jax.Array
-    pre_empty: jax.Array
-    window_overflow: jax.Array
-
-    # What ``loop.closed_loop_step`` reads of a plan.
-    tether_length = property(lambda self: self.pre.tether_length)
-    distance_3d = property(lambda self: self.pre.distance_3d)
-    d_xy = property(lambda self: self.pre.d_xy)
-    r_disc = property(lambda self: self.pre.r_disc)
-
-
-def _take(tree, index):
-    return jax.tree.map(lambda x: x[index], tree)
-
-
-def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
-    """Run ``evade`` only for the scenarios whose v_nom is forbidden (module docstring).
-
-    Returns per scenario (B,): evasive velocity (B, 2), has_choice, pre_empty,
-    window_overflow (zeros where v_nom is safe).
-    """
-    need = ~pre.nominal_safe
-    batch = need.shape[0]
-    order = jnp.argsort(~need, stable=True).astype(jnp.int32)
-    order = jnp.concatenate([order, jnp.full(capacity, batch, jnp.int32)])
-    n_need = jnp.sum(need)
-    # Built from per-scenario arrays so that, under shard_map, they vary like them.
-    init = (
-        jnp.zeros_like(pre.v_nom),
-        jnp.zeros_like(need),
-        jnp.zeros_like(need),
-        jnp.zeros_like(need),
-    )
-    evade_b = jax.vmap(functools.partial(evade, config))
-
-    def body(r, acc):
-        start = r * capacity
-        sel = jax.lax.dynamic_slice(order, (start,), (capacity,))
-        valid = start + jnp.arange(capacity) < n_need
-        src = jnp.minimum(sel, batch - 1)
-        ev = evade_b(
-            _take(params, src), _take(obs, src), _take(memory, src), _take(pre, src)
-        )
-        dst = jnp.where(valid, sel, batch)  # out of range: dropped
-        values = (ev.velocity, ev.has_choice, ev.pre_empty, ev.window_overflow)
-        return tuple(
-            a.at[dst].set(v, mode="drop") for a, v in zip(acc, values, strict=True)
-        )
-
-    rounds = (n_need + capacity - 1) // capacity
-    return jax.lax.fori_loop(0, rounds, body, init)
-
-
-def batch_planner(
-    config: Config, params: Params, dt: jax.Array, capacity: int
-) -> PlanFn:
-    """The hard planner over a batch, as ``loop.closed_loop_step``'s ``plan_fn``.
-
-    Prelude for every scenario, the candidate grid only for those whose v_nom is
-    forbidden (:func:`_compacted_evasion`), then ``planner.finish``.
-    """
-    prelude_b = jax.vmap(functools.partial(prelude, config))
-
-    def plan(obs, memory: PlannerMemory) -> tuple[BatchPlan, PlannerMemory]:
-        pre = prelude_b(params, obs, memory, dt)
-        ev_v, has_choice, pre_empty, overflow = _compacted_evasion(
-            config, params, obs, memory, pre, capacity
-        )
-        v_cmd, heading_cmd, speed_cmd, mode, next_memory = jax.vmap(finish)(
-            pre, ev_v, has_choice, memory
-        )
-        out = BatchPlan(pre, v_cmd, heading_cmd, speed_cmd, mode, pre_empty, overflow)
-        return out, next_memory
-
-    return plan
 
 
 def _record(step: LoopStep) -> Trajectory:

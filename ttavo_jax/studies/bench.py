@@ -41,7 +41,8 @@ from ttavo_jax.core.types import (
     PlannerMemory,
 )
 from ttavo_jax.runtime import provenance
-from ttavo_jax.sim.rollout import batch_planner, rollout_batch, windowed
+from ttavo_jax.sim.batch_planner import batch_planner
+from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.studies.bench_inputs import (
     DEFAULT_SEED,
     StateBatch,

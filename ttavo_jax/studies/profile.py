@@ -39,7 +39,7 @@ from ttavo_jax.core.vo import (
     risk_set,
     velocity_clearance,
 )
-from ttavo_jax.sim.rollout import _compacted_evasion, batch_planner
+from ttavo_jax.sim.batch_planner import _compacted_evasion, batch_planner
 from ttavo_jax.studies.bench import (
     DEFAULT_STEPS,
     NUMPY_SCENARIOS,
