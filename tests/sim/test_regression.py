@@ -29,28 +29,58 @@ CAPACITY = 3
 SEED = 2024
 
 
-@pytest.fixture(scope="module")
-def runs():
-    with jax.enable_x64(True):
-        config, params, scenario = encounter_batch(N_SCENARIOS, jnp.float64, SEED)
+def _engine_and_reference(
+    dtype, options: dict, n_scenarios: int = N_SCENARIOS, n_steps: int = N_STEPS
+):
+    """The batch engine's run and plan_step at every recorded step (module doc)."""
+    with jax.enable_x64(dtype == jnp.float64):
+        config, params, scenario = encounter_batch(n_scenarios, dtype, SEED)
+        config = config.replace(**options)
         fast = windowed(config, params)
         traj, metrics = rollout_batch(
-            fast, params, scenario, N_STEPS, record=True, capacity=CAPACITY
+            fast, params, scenario, n_steps, record=True, capacity=CAPACITY
         )
         obs, memory = planner_inputs(traj, scenario, params)
-        reference = jax.jit(jax.vmap(functools.partial(plan_step, Config())))
+        reference = jax.jit(jax.vmap(functools.partial(plan_step, config)))
         outs = []
-        for i in range(N_SCENARIOS):  # one scenario's steps per call
+        for i in range(n_scenarios):  # one scenario's steps per call
             take = functools.partial(jax.tree.map, lambda x: x[i])  # noqa: B023
             step_params = jax.tree.map(
-                lambda x: jnp.broadcast_to(x[i], (N_STEPS,) + x.shape[1:]),  # noqa: B023
+                lambda x: jnp.broadcast_to(x[i], (n_steps,) + x.shape[1:]),  # noqa: B023
                 params,
             )
-            dt = jnp.broadcast_to(scenario.dt[i], (N_STEPS,))
+            dt = jnp.broadcast_to(scenario.dt[i], (n_steps,))
             out, _ = reference(step_params, take(obs), take(memory), dt)
             outs.append(jax.tree.map(np.asarray, out))
         ref = jax.tree.map(lambda *x: np.stack(x), *outs)
     return config, fast, params, jax.tree.map(np.asarray, traj), metrics, ref
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return _engine_and_reference(jnp.float64, {})
+
+
+# The engine's other paths: float32 (as sweeps run) with the VO screen, and the options
+# that turn the screen off (max-clearance needs clearance values) or widen the window.
+VARIANTS = {
+    "float32-paper": (jnp.float32, {}),
+    "float64-max-clearance-both-soft": (
+        jnp.float64,
+        dict(emergency="max-clearance", heading_side="both", tether_constraint="soft"),
+    ),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_engine_variants_decide_as_plan_step(variant):
+    dtype, options = VARIANTS[variant]
+    _, _, _, traj, _, ref = _engine_and_reference(dtype, options, 8, 200)
+    assert np.any(traj.mode != MODE_NOMINAL)
+    np.testing.assert_array_equal(traj.mode, ref.mode)
+    np.testing.assert_array_equal(traj.v_cmd, ref.velocity_cmd)
+    np.testing.assert_array_equal(traj.psi_cmd, ref.heading_cmd)
+    np.testing.assert_array_equal(traj.L_tet, ref.tether_length)
 
 
 def test_setup_is_the_optimised_path(runs):
