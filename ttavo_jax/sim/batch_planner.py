@@ -97,12 +97,51 @@ def _rounds(order, count, capacity, size, body, init):
     return jax.lax.fori_loop(0, (count + capacity - 1) // capacity, round_body, init)
 
 
-def _pair_inputs(params, obs, memory, pre, scenario, slot):
-    """Per pair: the scenario's window arguments and the obstacle slot's geometry."""
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Windows:
+    """The candidate windows of the scenarios that need the grid, one row each, in
+    compacted order (row = position among them; ``window_components``)."""
+
+    vx: jax.Array  # (R, n_c·n_u) m/s
+    vy: jax.Array  # (R, n_c·n_u) m/s
+    index: jax.Array  # (R, n_c) int32, fan positions
+    admissible: jax.Array  # (R, n_c) bool
+    overflow: jax.Array  # (R,) bool
+
+
+def _windows(config, params, memory, pre, order, count, capacity):
+    """:class:`Windows` of the compacted scenarios ``order[:count]``, R = B + capacity
+    rows (rows past ``count`` are zeros)."""
+    batch = pre.heading_nom.shape[0]
+    one = functools.partial(window_components, config)
+    shapes = jax.eval_shape(
+        jax.vmap(one), _take(params, order[:1]), pre.heading_nom[:1], pre.v_nom[:1, 0]
+    )
+    rows = batch + capacity
+    init = Windows(*(jnp.zeros((rows,) + x.shape[1:], x.dtype) for x in shapes))
+    window_b = jax.vmap(one)
+
+    def body(r, tables):
+        src = jnp.minimum(
+            jax.lax.dynamic_slice(order, (r * capacity,), (capacity,)), batch - 1
+        )
+        new = Windows(
+            *window_b(_take(params, src), pre.heading_nom[src], memory.heading_cmd[src])
+        )
+        return jax.tree.map(
+            lambda t, x: jax.lax.dynamic_update_slice_in_dim(t, x, r * capacity, 0),
+            tables,
+            new,
+        )
+
+    return jax.lax.fori_loop(0, (count + capacity - 1) // capacity, body, init)
+
+
+def _pair_geometry(obs, pre, scenario, slot):
+    """Per pair: the obstacle slot's geometry (``vo.screened_forbidden`` arguments)."""
     ob = obs.obstacles
-    window = (_take(params, scenario), pre.heading_nom[scenario])
-    window = window + (memory.heading_cmd[scenario],)
-    geometry = (
+    return (
         pre.r0[scenario, slot],
         pre.a[scenario, slot],
         pre.b[scenario, slot],
@@ -111,46 +150,48 @@ def _pair_inputs(params, obs, memory, pre, scenario, slot):
         ob.velocity[scenario, slot],
         ob.heading[scenario, slot],
     )
-    return window, geometry
 
 
 def _pair_fn(config, fn):
-    """vmapped: window arguments, geometry → ``fn`` on the pair's candidate grid."""
-
-    def one(window, geometry):
-        params, heading_nom, heading_prev = window
-        vx, vy = window_components(config, params, heading_nom, heading_prev)[:2]
-        return fn(config, params, *geometry, vx, vy)
-
-    return jax.vmap(one)
+    """vmapped over pairs: params, geometry, candidates (vx, vy) → ``fn``."""
+    return jax.vmap(
+        lambda params, geometry, vx, vy: fn(config, params, *geometry, vx, vy)
+    )
 
 
-def _pair_forbidden(config, params, obs, memory, pre, window_size, capacity):
-    """V_forb (B, n_c·n_u) of the scenarios whose v_nom is forbidden (module doc, 1).
+def _pair_forbidden(config, params, obs, pre, windows, position, capacity):
+    """V_forb (R, n_c·n_u) by row of ``windows`` (module doc, 1).
 
-    Also the smallest clearance over I_risk (B, n_c·n_u) for
-    ``emergency = "max-clearance"``, else None. Rows of the other scenarios are
-    False / +inf.
+    Also the smallest clearance over I_risk (R, n_c·n_u) for
+    ``emergency = "max-clearance"``, else None. ``position``: (B,) row of each
+    scenario that needs the grid.
     """
     batch, n_slots = pre.in_risk.shape
     size = batch * n_slots
+    rows = windows.vx.shape[0]
     need = ((~pre.nominal_safe)[:, None] & pre.in_risk).reshape(-1)
     screen = screen_applies(config)
     keep_clearance = config.emergency == "max-clearance"
-    forb0 = jnp.zeros((batch,) + window_size, jnp.uint8)
-    worst0 = jnp.full((batch,) + window_size, jnp.inf, pre.a.dtype)
+    forb0 = jnp.zeros(windows.vx.shape, jnp.uint8)
+    worst0 = jnp.full(windows.vx.shape, jnp.inf, windows.vx.dtype)
     screened = _pair_fn(config, screened_forbidden)
     exact = _pair_fn(config, obstacle_forbidden)
 
-    def inputs(src):
+    def inputs(src, valid):
         scenario, slot = src // n_slots, src % n_slots
-        return scenario, *_pair_inputs(params, obs, memory, pre, scenario, slot)
+        row = position[scenario]
+        args = (
+            _take(params, scenario),
+            _pair_geometry(obs, pre, scenario, slot),
+            windows.vx[row],
+            windows.vy[row],
+        )
+        return jnp.where(valid, row, rows), args  # out of range: dropped
 
     def exact_body(src, valid, acc):
         forb_acc, worst_acc = acc
-        scenario, window, geometry = inputs(src)
-        forb, clear = exact(window, geometry)
-        dst = jnp.where(valid, scenario, batch)  # out of range: dropped
+        dst, args = inputs(src, valid)
+        forb, clear = exact(*args)
         forb_acc = forb_acc.at[dst].max(forb.astype(jnp.uint8), mode="drop")
         if keep_clearance:
             worst_acc = worst_acc.at[dst].min(clear, mode="drop")
@@ -163,9 +204,8 @@ def _pair_forbidden(config, params, obs, memory, pre, window_size, capacity):
 
     def screen_body(src, valid, acc):
         forb_acc, open_acc = acc
-        scenario, window, geometry = inputs(src)
-        forb, undecided = screened(window, geometry)
-        dst = jnp.where(valid, scenario, batch)
+        dst, args = inputs(src, valid)
+        forb, undecided = screened(*args)
         forb_acc = forb_acc.at[dst].max(forb.astype(jnp.uint8), mode="drop")
         # Pairs with an undecided candidate: evaluated exactly below. The exact V_obs
         # contains the screened one, so OR-ing it in gives the exact V_forb.
@@ -178,6 +218,7 @@ def _pair_forbidden(config, params, obs, memory, pre, window_size, capacity):
     forb, pair_open = _rounds(
         order, count, capacity, size, screen_body, (forb0, jnp.zeros(size, bool))
     )
+
     def fallback_body(src, valid, forb_acc):
         return exact_body(src, valid, (forb_acc, None))[0]
 
@@ -187,25 +228,17 @@ def _pair_forbidden(config, params, obs, memory, pre, window_size, capacity):
     return forb.astype(bool), None
 
 
-def _window_size(config: Config) -> tuple[int]:
-    """(n_c·n_u,): the evaluated headings × the speeds of ``window_components``."""
-    n = config.heading_samples
-    n_fan = n if config.heading_side == "starboard" else 2 * n - 1
-    if config.window_headings is not None:
-        n_fan = min(config.window_headings, n_fan)
-    return (n_fan * config.speed_samples,)
-
-
 def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
     """Evasive velocity (B, 2), has_choice, pre_empty, window_overflow (B,) for the
     scenarios whose v_nom is forbidden, zeros elsewhere (module docstring)."""
-    n_slots = pre.in_risk.shape[1]
-    forb, worst = _pair_forbidden(
-        config, params, obs, memory, pre, _window_size(config), capacity * n_slots
-    )
     need = ~pre.nominal_safe
     batch = need.shape[0]
     order, count = _compaction_order(need, capacity)
+    position = jnp.cumsum(need, dtype=jnp.int32) - 1
+    windows = _windows(config, params, memory, pre, order, count, capacity)
+    forb, worst = _pair_forbidden(
+        config, params, obs, pre, windows, position, capacity
+    )
     # Built from per-scenario arrays so that, under shard_map, they vary like them.
     init = (
         jnp.zeros_like(pre.v_nom),
@@ -214,29 +247,35 @@ def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
         jnp.zeros_like(need),
     )
 
-    def one(params, obs, memory, pre, forb, worst):
-        window = window_components(config, params, pre.heading_nom, memory.heading_cmd)
+    def one(params, obs, pre, window, forb, worst):
         return select(config, params, obs, pre, window, forb, worst)
 
     select_b = jax.vmap(one)
 
-    def body(src, valid, acc):
-        worst_src = None if worst is None else worst[src]
+    def body(r, acc):
+        start = r * capacity
+        sel = jax.lax.dynamic_slice(order, (start,), (capacity,))
+        valid = start + jnp.arange(capacity) < count
+        src = jnp.minimum(sel, batch - 1)
+        block = functools.partial(
+            jax.lax.dynamic_slice_in_dim, start_index=start, slice_size=capacity
+        )
+        window = jax.tree.map(block, windows)
         ev = select_b(
             _take(params, src),
             _take(obs, src),
-            _take(memory, src),
             _take(pre, src),
-            forb[src],
-            worst_src,
+            (window.vx, window.vy, window.index, window.admissible, window.overflow),
+            block(forb),
+            None if worst is None else block(worst),
         )
-        dst = jnp.where(valid, src, batch)  # out of range: dropped
+        dst = jnp.where(valid, sel, batch)  # out of range: dropped
         values = (ev.velocity, ev.has_choice, ev.pre_empty, ev.window_overflow)
         return tuple(
             a.at[dst].set(v, mode="drop") for a, v in zip(acc, values, strict=True)
         )
 
-    return _rounds(order, count, capacity, batch, body, init)
+    return jax.lax.fori_loop(0, (count + capacity - 1) // capacity, body, init)
 
 
 def batch_planner(config: Config, params: Params, dt: jax.Array, capacity: int):
