@@ -38,6 +38,7 @@ from ttavo_jax.core.vo import (
     candidate_headings,
     candidate_speeds,
     candidate_velocities,
+    fan_steps,
     forbidden,
     obstacle_frames,
     risk_set,
@@ -207,8 +208,9 @@ def heading_window(
     width = min(config.window_headings, n_fan)
     start = jnp.clip(jnp.argmax(admissible), 0, n_fan - width)
     index = (start + jnp.arange(width)).astype(jnp.int32)
-    overflow = jnp.sum(admissible) > jnp.sum(admissible[index])
-    return index, admissible[index], overflow
+    window = jax.lax.dynamic_slice(admissible, (start,), (width,))  # = [index]
+    overflow = jnp.sum(admissible) > jnp.sum(window)
+    return index, window, overflow
 
 
 def window_candidates(
@@ -226,7 +228,10 @@ def window_candidates(
     """
     headings = candidate_headings(config, params, heading_nom)
     index, admissible, overflow = heading_window(config, params, headings, heading_prev)
-    velocities = candidate_velocities(headings[index], candidate_speeds(config, params))
+    # headings[index], recomputed (the same operations): cheaper than a gather.
+    steps = jax.lax.dynamic_slice(fan_steps(config), (index[0],), index.shape)
+    window = heading_nom - steps * jnp.deg2rad(params.heading_resolution_deg)
+    velocities = candidate_velocities(window, candidate_speeds(config, params))
     return velocities, index, admissible, overflow
 
 

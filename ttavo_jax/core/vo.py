@@ -199,12 +199,16 @@ def candidate_headings(
 
     j = 0..N_ψ−1 (starboard), or j = −(N_ψ−1)..N_ψ−1 (``heading_side="both"``).
     """
+    steps = fan_steps(config)
+    return heading_nom - steps * jnp.deg2rad(params.heading_resolution_deg)
+
+
+def fan_steps(config: Config) -> jax.Array:
+    """(n_h,) int32, the j of :func:`candidate_headings`."""
     n = config.heading_samples
     if config.heading_side == "starboard":
-        steps = jnp.arange(n)
-    else:
-        steps = jnp.arange(-(n - 1), n)
-    return heading_nom - steps * jnp.deg2rad(params.heading_resolution_deg)
+        return jnp.arange(n, dtype=jnp.int32)
+    return jnp.arange(-(n - 1), n, dtype=jnp.int32)
 
 
 def candidate_speeds(config: Config, params: Params) -> jax.Array:
