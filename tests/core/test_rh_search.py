@@ -46,6 +46,8 @@ def _memory(state, rng, n, replan: bool) -> RhMemory:
         switch_in=jnp.asarray(
             np.where(rng.random(n) < 0.5, rh_search.NEVER, rng.uniform(-5, 40, n))
         ),
+        velocity_cmd=jnp.asarray(rng.uniform(-1, 1, (n, 2))),
+        current=jnp.asarray(rng.uniform(-0.3, 0.3, (n, 2))),
         since_replan=jnp.full(n, 5.0 if replan else 0.2),
     )
 
@@ -251,3 +253,32 @@ def test_replan_picks_a_safe_maneuver_when_one_exists():
     # The chosen one ties with the best (capped margins within the tolerance).
     cap = float(params.rh_margin_cap)
     assert float(m_best) >= min(float(best), cap) - rh_search.MARGIN_TOL - 1e-9
+
+
+def test_current_estimate_from_the_observed_velocity():
+    """Ground velocity − last command → the current (filtered, bounded); none → 0."""
+    params = Params.create(jnp.float64)
+    obs = _obs_straight()
+    memory = RhMemory.initial(params, jnp.asarray([1.0, 0.0]))
+    command = jnp.asarray([0.8, -0.3])
+    memory = dataclasses.replace(memory, velocity_cmd=command)
+    still = rh_search.estimate_current(
+        dataclasses.replace(obs, usv_velocity=command), memory, DT
+    )
+    np.testing.assert_array_equal(still.current, 0.0)
+    current = jnp.asarray([0.2, 0.1])
+    seen = dataclasses.replace(obs, usv_velocity=command + current)
+    for _ in range(int(10 * rh_search.CURRENT_TIME_S / DT)):
+        memory = rh_search.estimate_current(seen, memory, DT)
+    np.testing.assert_allclose(memory.current, current, atol=1e-4)
+    fast = dataclasses.replace(obs, usv_velocity=command + 10.0)
+    for _ in range(200):
+        memory = rh_search.estimate_current(fast, memory, DT)
+    assert float(jnp.linalg.norm(memory.current)) <= rh_search.CURRENT_MAX + 1e-12
+    # The prediction moves with command + estimate: a current against the route
+    # does not slow the predicted tracking of the HROV.
+    m = _maneuver([0.0, 0.0], [0.0, 0.0], rh_search.NEVER)
+    against = jnp.asarray([-0.2, 0.0])
+    t, usv, hrov = rh_search.predict_path(params, obs, m, against)
+    late = np.asarray(t) > 30
+    np.testing.assert_allclose(np.asarray(usv - hrov)[late], 0.0, atol=0.5)

@@ -1,25 +1,30 @@
 """Receding-horizon maneuver search: the ``rh-search`` planner (docs/rh_search.md).
 
 Not TTA-VO: instead of one step of velocity selection over an 8.5 s VO it re-plans every
-``replan_period`` seconds by simulating a fixed set of candidate maneuvers over
-``rh_horizon`` seconds (``RH_SAMPLES`` coarse samples) and scoring each with the
-metrics' own d_bd / m_tet code (docs/method.md §6). Between re-plans it tracks the
-chosen maneuver. Everything is predicted from the :class:`Observation` only:
+``replan_period`` seconds by simulating candidate maneuvers over ``rh_horizon`` seconds
+(``RH_SAMPLES`` coarse samples) and scoring each with the metrics' own d_bd / m_tet
+code (docs/method.md §6). Between re-plans it tracks the chosen maneuver. Everything
+is predicted from the :class:`Observation` only:
 
 * obstacles at constant velocity from their observed (noisy) position and velocity;
 * the HROV at constant velocity from its observed position and velocity;
-* the USV by the tracking law below, kinematic, speed ≤ ``speed_max``.
+* the USV by the tracking law below, kinematic, speed ≤ ``speed_max``, plus the
+  current estimated from its observed ground velocity (:func:`estimate_current`).
 
-A maneuver is a target point: an offset (world frame) from the HROV, or a fixed anchor
-("wait"). The tracking law is v = v_feed + k·(target − p), clipped to ``speed_max``
-(v_feed = the HROV velocity for offsets, 0 for an anchor). Each maneuver's tether
-schedule is the shortest one within the release and recovery rates that keeps
-L ≥ d_UH + ``TETHER_SLACK`` wherever the rates allow (:func:`tether_plan`).
+A maneuver has two phases: a target point (an offset, world frame, from the HROV, or a
+fixed anchor: "wait") until its switch time, then a second offset from the HROV
+(one-phase maneuvers never switch). The tracking law is v = v_feed + k·(target − p)
+− current, clipped to ``speed_max`` (v_feed = the HROV velocity for offsets, 0 for an
+anchor). Each maneuver's tether schedule is the shortest one within the release and
+recovery rates that keeps L ≥ d_UH + ``TETHER_SLACK`` wherever the rates allow
+(:func:`tether_plan`).
 
-Selection: the largest predicted margin min(d_bd,min, 40·(m_tet,min − slack/2)),
-capped at ``rh_margin_cap`` (so that safe-enough candidates tie), within
-``MARGIN_TOL``; among those the lowest tracking cost (mean predicted d_xy, plus
-``rh_switch_cost`` for leaving the current maneuver).
+Candidates: a fixed set (:func:`candidates`), then ``rh_refine`` rounds of
+perturbations around the best (two-phase maneuvers, finer offsets). Selection: the
+largest predicted margin min(d_bd,min, 40·(m_tet,min − slack/2)), capped at
+``rh_margin_cap`` (so that safe-enough candidates tie), within ``MARGIN_TOL``; among
+those the lowest tracking cost (mean predicted d_xy, plus ``rh_switch_cost`` for
+leaving the current maneuver).
 
 One scenario per call (:func:`rh_plan`); :func:`rh_batch_planner` maps it over a batch
 as ``loop.closed_loop_step``'s ``plan_fn`` and skips the candidate search on the steps
@@ -56,6 +61,8 @@ TETHER_SLACK = 0.3  # m, L − d_UH kept where the rates allow
 MARGIN_TOL = 0.25  # m, margins within this of the best tie
 TETHER_SCORE_GAIN = 40.0  # m of margin per m of tether margin (avoid.certificate)
 NEVER = 1e9  # s, "time since the last re-plan" before the first one
+CURRENT_TIME_S = 5.0  # s, low-pass time constant of the current estimate
+CURRENT_MAX = 0.5  # m/s, bound on the current estimate
 
 
 @jax.tree_util.register_dataclass
@@ -72,6 +79,9 @@ class RhMemory:
         anchored: () 1.0 → track ``anchor`` ("wait"); 0.0 → HROV + ``offset``.
         offset2: (2,) m, second-phase offset from the HROV.
         switch_in: () s, time until the second phase (≤ 0: in it; ``NEVER``: none).
+        velocity_cmd: (2,) m/s, the last water-relative velocity command.
+        current: (2,) m/s, the current estimated from the observations
+            (:func:`estimate_current`).
         since_replan: () s, time since the last re-plan.
     """
 
@@ -83,6 +93,8 @@ class RhMemory:
     anchored: jax.Array
     offset2: jax.Array
     switch_in: jax.Array
+    velocity_cmd: jax.Array
+    current: jax.Array
     since_replan: jax.Array
 
     @classmethod
@@ -100,6 +112,8 @@ class RhMemory:
             anchored=jnp.zeros_like(length),
             offset2=zero2,
             switch_in=jnp.full_like(length, NEVER),
+            velocity_cmd=zero2,
+            current=zero2,
             since_replan=jnp.full_like(length, NEVER),
         )
 
@@ -180,26 +194,30 @@ def track_velocity(
     hrov_velocity: jax.Array,
     m: Maneuvers,
     elapsed: ArrayLike,
+    current: jax.Array,
 ) -> jax.Array:
-    """(2,) m/s, the tracking law v_feed + k·(target − p) clipped to ``speed_max``.
+    """(2,) m/s, the water-relative command of the tracking law.
 
-    ``m`` is one maneuver (no leading axis); ``elapsed`` s from the plan's start
-    selects its phase (the second from ``m.switch`` on).
+    Desired ground velocity v_feed + k·(target − p), minus the estimated ``current``,
+    clipped to ``speed_max``. ``m`` is one maneuver (no leading axis); ``elapsed`` s
+    from the plan's start selects its phase (the second from ``m.switch`` on).
     """
     second = elapsed >= m.switch
     wait = (m.anchored > 0.5) & ~second
     target = jnp.where(wait, m.anchor, hrov_xy + jnp.where(second, m.offset2, m.offset))
     feed = jnp.where(wait, 0.0, 1.0) * hrov_velocity
-    desired = feed + params.rh_tracking_gain * (target - position)
+    desired = feed + params.rh_tracking_gain * (target - position) - current
     speed = safe_norm(desired)
     scale = jnp.minimum(1.0, params.speed_max / jnp.maximum(speed, 1e-9))
     return desired * scale
 
 
 def predict_path(
-    params: Params, obs: Observation, m: Maneuvers
+    params: Params, obs: Observation, m: Maneuvers, current: ArrayLike = 0.0
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Predicted USV and HROV positions of one maneuver at the coarse samples.
+
+    The USV moves with its command plus the estimated ``current`` (2,) m/s.
 
     Returns:
         t (J,) s from now, USV xy (J, 2) m, HROV xy (J, 2) m; J = ``RH_SAMPLES``,
@@ -209,11 +227,12 @@ def predict_path(
     h = params.rh_horizon / (RH_SAMPLES - 1)
     t = h * jnp.arange(RH_SAMPLES, dtype=dtype)
     hrov = obs.hrov_position[:2] + t[:, None] * obs.hrov_velocity
+    current = jnp.broadcast_to(jnp.asarray(current, dtype), (2,))
 
     def step(p, inputs):
         hrov_j, t_j = inputs
-        v = track_velocity(params, p, hrov_j, obs.hrov_velocity, m, t_j)
-        return p + h * v, p
+        v = track_velocity(params, p, hrov_j, obs.hrov_velocity, m, t_j, current)
+        return p + h * (v + current), p
 
     _, usv = jax.lax.scan(step, obs.usv_position[:2], (hrov, t))
     return t, usv, hrov
@@ -269,14 +288,19 @@ def predicted_margins(
     """Score one maneuver (no leading axis): margin (), cost (), d_bd,min (N,) m.
 
     d_bd and m_tet at each coarse sample use ``metrics.step_metrics`` with
-    ``planner.tether_radius`` from L of the previous sample, as the metrics do.
+    ``planner.tether_radius`` (from the longer of L at the previous sample and at
+    this one, see below) and the predicted obstacles.
     """
-    t, usv, hrov = predict_path(params, obs, m)
+    t, usv, hrov = predict_path(params, obs, m, memory.current)
     depth = obs.usv_position[2] - obs.hrov_position[2]
     d_xy = safe_norm(usv - hrov)
     d3 = jnp.sqrt(d_xy**2 + depth**2)
     length = tether_plan(params, memory.tether_length, d3, dt)
+    # The metrics take r_disc from L of the previous step. Between two coarse
+    # samples L moves by up to L̇_rel·h, so the radius of sample j is taken from the
+    # longer of L_{j−1} and L_j: never smaller than at any step in between.
     prev = jnp.concatenate([memory.tether_length[None], length[:-1]])
+    prev = jnp.maximum(prev, length)
 
     def at(tj, p, hp, lp, lj, d3j, dxyj):
         seen = obstacles_at(obs.obstacles, tj)
@@ -346,10 +370,12 @@ def act(
     """Track ``memory``'s maneuver this step; tether from its predicted schedule."""
     usv_xy, hrov_xy = obs.usv_position[:2], obs.hrov_position[:2]
     m = maneuver_of(memory)
-    v = track_velocity(params, usv_xy, hrov_xy, obs.hrov_velocity, m, 0.0)
+    v = track_velocity(
+        params, usv_xy, hrov_xy, obs.hrov_velocity, m, 0.0, memory.current
+    )
     speed = safe_norm(v)
     heading = jnp.where(speed > 1e-6, jnp.arctan2(v[1], v[0]), memory.heading_cmd)
-    _, usv, hrov = predict_path(params, obs, m)
+    _, usv, hrov = predict_path(params, obs, m, memory.current)
     depth = obs.usv_position[2] - obs.hrov_position[2]
     d3_path = jnp.sqrt(jnp.sum((usv - hrov) ** 2, -1) + depth**2)
     length = tether_plan(params, memory.tether_length, d3_path, dt)[0]
@@ -382,6 +408,7 @@ def act(
         tether_length=length,
         heading_cmd=heading,
         switch_in=memory.switch_in - dt,
+        velocity_cmd=v,
     )
     return plan, nxt
 
@@ -393,6 +420,21 @@ def maneuver_of(memory: RhMemory) -> Maneuvers:
     )
 
 
+def estimate_current(obs: Observation, memory: RhMemory, dt: ArrayLike) -> RhMemory:
+    """``memory`` with its current estimate updated from this step's observation.
+
+    The observed USV ground velocity minus the last water-relative command is the
+    current (exactly so for the kinematic model; the first-order lags add a transient
+    error): low-pass filtered with ``CURRENT_TIME_S`` and bounded by ``CURRENT_MAX``.
+    """
+    seen = obs.usv_velocity - memory.velocity_cmd
+    gain = jnp.minimum(1.0, dt / CURRENT_TIME_S)
+    current = memory.current + gain * (seen - memory.current)
+    norm = safe_norm(current)
+    current = current * jnp.minimum(1.0, CURRENT_MAX / jnp.maximum(norm, 1e-9))
+    return dataclasses.replace(memory, current=current)
+
+
 def due(params: Params, memory: RhMemory, dt: ArrayLike) -> jax.Array:
     """() bool, a re-plan is due at this step (half a step of round-off allowed)."""
     return memory.since_replan + 0.5 * dt >= params.replan_period
@@ -402,6 +444,7 @@ def rh_plan(
     config: Config, params: Params, obs: Observation, memory: RhMemory, dt: ArrayLike
 ) -> tuple[RhPlan, RhMemory]:
     """One rh-search step, one scenario: re-plan when due, then track."""
+    memory = estimate_current(obs, memory, dt)
     now = due(params, memory, dt)
     chosen, best, in_risk = choose(config, params, obs, memory, dt)
     memory = _select(now, chosen, memory)
@@ -423,6 +466,7 @@ def rh_batch_planner(config: Config, params: Params, dt: jax.Array):
     """
 
     def plan(obs: Observation, memory: RhMemory) -> tuple[RhPlan, RhMemory]:
+        memory = jax.vmap(estimate_current)(obs, memory, dt)
         now = jax.vmap(due)(params, memory, dt)
         n = obs.obstacles.active.shape
         dtype = obs.usv_position.dtype
