@@ -165,25 +165,58 @@ def test_sweeps_wrapper_is_the_command():
     assert "ttavo bench" in proc.stdout and "--profile" in proc.stdout
 
 
+def _check_profile_weights(record):
+    """The engine's work counts on the profiled batch and the per-step weights."""
+    batch, cap, slots = record["batch"], record["capacity"], record["fallback_slots"]
+    grid, pairs = record["grid_fraction"], record["pairs_per_step"]
+    undecided = record["undecided_pairs_per_step"]
+    assert grid > 0  # the batch exercises the evade parts
+    # each needing scenario has 1 to N in-risk obstacles (v_nom forbidden by one)
+    assert grid <= pairs <= grid * record["obstacle_slots"]
+    assert 0 <= undecided <= pairs and record["vo_screen"]
+    calls = record["calls_per_step"]
+    assert list(calls) == list(profile.ROUND_PARTS)
+    whole = {  # calls per scenario-step on whole rounds
+        profile.WINDOW: (record["rounds"], cap, grid),
+        profile.SELECTION: (record["rounds"], cap, grid),
+        profile.SCREEN: (record["pair_rounds"], cap, pairs),
+        profile.EXACT: (record["fallback_rounds"], slots, undecided),
+    }
+    for name, (rounds, size, count) in whole.items():
+        assert calls[name] == pytest.approx(rounds * size / batch), name
+        assert count <= calls[name] < count + size / batch, name
+    assert record["evade_evaluations_per_step"] == calls[profile.WINDOW]
+    flops = record["flops_per_call"]
+    once = ("observe", "prelude", "finish", "metrics", "vehicle update")
+    for k in roofline.FLOP_CATEGORIES:
+        total = sum(flops[n][k] for n in once)
+        total += sum(n * flops[name][k] for name, n in calls.items())
+        assert record["flops_per_step"][k] == pytest.approx(total), k
+
+
 @pytest.mark.slow
 def test_profile_record(tmp_path, capsys, monkeypatch):
     with jax.enable_x64(False):
-        record = profile.run_profile(8, 30, None, jnp.float32, numpy_scenarios=2)
+        record = profile.run_profile(16, 200, 8, jnp.float32, numpy_scenarios=2)
     names = [r["part"] for r in record["parts"]]
     assert names[0] == "observe" and names[-1] == "whole step (one jit)"
-    assert "evade (compacted)" in names and "evade/one round: candidate VO" in names
+    assert "evade (compacted)" in names and set(profile.ROUND_PARTS) <= set(names)
+    assert not any(name.startswith("evade/one round") for name in names)
     for name, counts in record["flops_per_call"].items():
         assert counts["arith"] > 0, name
         assert counts["xla_flops"] is not None, name
     assert record["capacity"] == 8 and record["roofline"]["bound_steps_per_s"] > 0
+    _check_profile_weights(record)
     assert PROVENANCE_KEYS <= set(record["provenance"])
     text = profile.format_profile(record)
     assert "roofline" in text and "whole step (one jit)" in text
+    assert f"{record['pairs_per_step']:.3f} per scenario-step" in text
+    assert profile.EXACT in text and "pair VO exact ×" in text
     # the command prints the profile and saves the record (not run a second time)
     calls = []
     monkeypatch.setattr(profile, "run_profile", lambda *a: calls.append(a) or record)
     out = tmp_path / "profile.json"
     argv = ["bench", "--profile", "--profile-batch", "4", "--save-json", str(out)]
     assert main(argv) == 0
-    assert calls[0][0] == 4 and json.loads(out.read_text())["batch"] == 8
+    assert calls[0][0] == 4 and json.loads(out.read_text())["batch"] == 16
     assert capsys.readouterr().out.startswith("ttavo bench --profile")

@@ -2,11 +2,16 @@
 (``ttavo bench --profile``).
 
 Each part of a step (observe, prelude and its pieces, the compacted evade and one
-round of it, finish, metrics, the vehicle update, and the whole step in one jit) is
-jitted and vmapped on its own and timed on a batch of recorded closed-loop states
-(:func:`ttavo_jax.studies.bench_inputs.recorded_states`). The elementwise operations of
-each part are counted on its jaxpr (:mod:`ttavo_jax.studies.roofline`, cross-checked
-with XLA's cost analysis) and turned into a compute bound per scenario-step.
+round of each of its parts, finish, metrics, the vehicle update, and the whole step in
+one jit) is jitted and vmapped on its own and timed on a batch of recorded closed-loop
+states (:func:`ttavo_jax.studies.bench_inputs.recorded_states`). The evade parts are
+those of the engine (:mod:`ttavo_jax.sim.batch_planner`): the candidate window of a
+scenario whose v_nom is forbidden, the VO screen of one (scenario, in-risk obstacle)
+pair, the exact VO of a pair the screen leaves undecided, and the selection. The
+elementwise operations of each part are counted on its jaxpr
+(:mod:`ttavo_jax.studies.roofline`, cross-checked with XLA's cost analysis) and summed
+per scenario-step, each evade part weighted by how often the engine runs it on the
+profiled batch (:func:`call_weights`), into a compute bound.
 """
 
 from __future__ import annotations
@@ -25,21 +30,28 @@ import numpy as np
 from ttavo_jax.core.loop import observe
 from ttavo_jax.core.metrics import RunMetrics, step_metrics
 from ttavo_jax.core.planner import (
-    evade,
     finish,
     planner_radius,
     prelude,
-    window_candidates,
+    select,
+    window_components,
 )
 from ttavo_jax.core.types import Config
 from ttavo_jax.core.vehicles import UsvState, usv_step
 from ttavo_jax.core.vo import (
     forbidden,
+    obstacle_forbidden,
     obstacle_frames,
     risk_set,
+    screen_applies,
+    screened_forbidden,
     velocity_clearance,
 )
-from ttavo_jax.sim.batch_planner import _compacted_evasion, batch_planner
+from ttavo_jax.sim.batch_planner import (
+    FALLBACK_SLOTS,
+    _compacted_evasion,
+    batch_planner,
+)
 from ttavo_jax.studies.bench import (
     DEFAULT_STEPS,
     NUMPY_SCENARIOS,
@@ -61,14 +73,25 @@ from ttavo_jax.studies.roofline import (
 
 PROFILE_BATCH = 1024
 PROFILE_ROUNDS = 3  # interleaved timing rounds of the profile
+NAME_WIDTH = 42  # printed tables: the longest part name and a space
 
 # --------------------------------------------------------------------------------------
 # The parts of one step.
 
 
+# Names of the parts that time one compaction round of the engine
+# (sim/batch_planner.py), and what one call of each covers.
+WINDOW = "evade/window (per scenario)"
+SCREEN = "evade/pair VO screen (per pair)"
+EXACT = "evade/pair VO exact (per undecided pair)"
+SELECTION = "evade/selection (per scenario)"
+ROUND_PARTS = (WINDOW, SCREEN, EXACT, SELECTION)
+
+
 def _part_functions(config: Config) -> dict[str, tuple[Callable, tuple[str, ...]]]:
-    """Per-scenario function of each part and the names of its inputs
-    (:func:`_step_inputs`); ``r_*``: one compaction round's inputs."""
+    """Per-scenario (or per-pair) function of each part and the names of its inputs
+    (:func:`_step_inputs`); ``r_*``: one compaction round of scenarios, ``p_*``: of
+    (scenario, in-risk obstacle) pairs, ``u_*``: of undecided pairs."""
 
     def nominal_vo(params, obs, pre):
         ob, usv_xy = obs.obstacles, obs.usv_position[:2]
@@ -78,13 +101,13 @@ def _part_functions(config: Config) -> dict[str, tuple[Callable, tuple[str, ...]
         )
         return forbidden(config, clear, in_risk)
 
-    def candidate_vo(params, obs, pre, velocities):
-        clear = velocity_clearance(
-            config, params, obs.obstacles, pre.r0, pre.a, pre.b, pre.sd0, pre.r_disc,
-            velocities,
-        )  # fmt: skip
-        return forbidden(config, clear, pre.in_risk)
+    def window(params, pre, memory):
+        return window_components(config, params, pre.heading_nom, memory.heading_cmd)
 
+    def selection(params, obs, pre, window, forb, worst):
+        return select(config, params, obs, pre, window, forb, worst)
+
+    pair = ("params", "geometry", "vx", "vy")
     return {
         "observe": (observe, ("scenario", "usv", "t", "k")),
         "prelude": (
@@ -102,13 +125,12 @@ def _part_functions(config: Config) -> dict[str, tuple[Callable, tuple[str, ...]
             ("obs",),
         ),
         "prelude/v_nom VO": (nominal_vo, ("params", "obs", "pre")),
-        "evade/one round": (
-            functools.partial(evade, config),
-            ("r_params", "r_obs", "r_memory", "r_pre"),
-        ),
-        "evade/one round: candidate VO": (
-            candidate_vo,
-            ("r_params", "r_obs", "r_pre", "r_velocities"),
+        WINDOW: (window, ("r_params", "r_pre", "r_memory")),
+        SCREEN: (_pair_part(config, screened_forbidden), tuple("p_" + k for k in pair)),
+        EXACT: (_pair_part(config, obstacle_forbidden), tuple("u_" + k for k in pair)),
+        SELECTION: (
+            selection,
+            ("r_params", "r_obs", "r_pre", "r_window", "r_forb", "r_worst"),
         ),
         "finish": (finish, ("pre", "ev_velocity", "has_choice", "memory")),
         "metrics": (
@@ -120,6 +142,12 @@ def _part_functions(config: Config) -> dict[str, tuple[Callable, tuple[str, ...]
             ("usv", "speed_cmd", "heading_cmd", "scenario"),
         ),
     }
+
+
+def _pair_part(config: Config, fn: Callable) -> Callable:
+    """One pair: params, geometry (r0, a, b, sd0, r_disc, obstacle velocity and
+    heading), candidate components (vx, vy) → ``fn`` (a ``vo`` per-obstacle test)."""
+    return lambda params, geometry, vx, vy: fn(config, params, *geometry, vx, vy)
 
 
 def _metrics_part(metrics, obs, true_obstacles, params, pre, mode, dt):
@@ -153,30 +181,73 @@ def _whole_step(config: Config, capacity: int) -> Callable:
     return step
 
 
-def _window_velocities(config: Config):
-    """(n_c, n_u, 2) candidate velocities of the heading window ``evade`` evaluates."""
+def _cycled(index: np.ndarray, size: int) -> np.ndarray:
+    """``size`` entries of ``index`` repeated cyclically; [0] where it is empty."""
+    index = index if index.size else np.zeros(1, np.int64)
+    return index[np.arange(size) % index.size]
 
-    def velocities(params, memory, pre):
-        return window_candidates(config, params, pre.heading_nom, memory.heading_cmd)[0]
 
-    return velocities
+def _round_inputs(config, params, obs, memory, pre, capacity: int) -> dict:
+    """The engine's evade work on the batch, and one full round of each part.
+
+    The needing scenarios (v_nom forbidden) and their in-risk obstacle pairs, as the
+    engine gathers them; the screen on every pair (to count the pairs with an
+    undecided candidate) and the exact V_obs of every pair, OR-ed into each
+    scenario's V_forb (= the engine's, for the selection round).
+    """
+    take = jax.tree.map
+    need = np.asarray(~pre.nominal_safe)
+    need_idx = np.flatnonzero(need)
+    pairs = np.argwhere(need[:, None] & np.asarray(pre.in_risk))  # (P, 2) row-major
+    row_of = np.cumsum(need) - 1  # scenario → its row among the needing ones
+    scen = pairs[:, 0] if pairs.size else np.zeros(1, np.int64)
+    slot = pairs[:, 1] if pairs.size else np.zeros(1, np.int64)
+    n_idx = need_idx if need_idx.size else np.zeros(1, np.int64)
+    win_fn = jax.jit(jax.vmap(_part_functions(config)[WINDOW][0]))
+    windows = win_fn(*(take(lambda x: x[n_idx], a) for a in (params, pre, memory)))
+    rows = np.maximum(row_of[scen], 0)
+    ob = obs.obstacles
+    geometry = tuple(
+        x[scen, slot]
+        for x in (pre.r0, pre.a, pre.b, pre.sd0, pre.r_disc, ob.velocity, ob.heading)
+    )
+    p_all = (
+        take(lambda x: x[scen], params),
+        geometry,
+        windows[0][rows],
+        windows[1][rows],
+    )
+    screen = jax.jit(jax.vmap(_pair_part(config, screened_forbidden)))(*p_all)
+    exact = jax.jit(jax.vmap(_pair_part(config, obstacle_forbidden)))(*p_all)
+    undecided = np.flatnonzero(np.asarray(jnp.any(screen[1], axis=1)))[: len(pairs)]
+    forb = np.zeros(windows[0].shape, bool)
+    worst = np.full(windows[0].shape, np.inf, windows[0].dtype)
+    np.logical_or.at(forb, rows, np.asarray(exact[0]))
+    np.minimum.at(worst, rows, np.asarray(exact[1]))
+    r = _cycled(np.arange(need_idx.size), capacity)
+    p = _cycled(np.arange(len(pairs)), capacity)
+    slots = min(FALLBACK_SLOTS, need.size * pre.in_risk.shape[1])
+    u = _cycled(undecided if screen_applies(config) else np.arange(len(pairs)), slots)
+    pick = functools.partial(take, lambda x: x[n_idx[r]])
+    out = dict(
+        r_params=pick(params), r_obs=pick(obs), r_memory=pick(memory), r_pre=pick(pre),
+        r_window=take(lambda x: x[r], windows), r_forb=jnp.asarray(forb[r]),
+        r_worst=jnp.asarray(worst[r]) if config.emergency == "max-clearance" else None,
+        n_need=int(need_idx.size), n_pairs=len(pairs), n_undecided=int(undecided.size),
+        fallback_slots=slots,
+    )  # fmt: skip
+    for key, index in (("p", p), ("u", u)):
+        for name, arg in zip(("params", "geometry", "vx", "vy"), p_all, strict=True):
+            out[f"{key}_{name}"] = take(lambda x, i=index: x[i], arg)
+    return out
 
 
 def _step_inputs(config: Config, states: StateBatch, capacity: int) -> SimpleNamespace:
-    """Every part's inputs on the batch (B, …), and one full compaction round of
-    ``capacity`` states whose v_nom is forbidden (``r_*``)."""
+    """Every part's inputs on the batch (B, …), and one full round of each of the
+    engine's evade parts (:func:`_round_inputs`)."""
     params, obs, memory, dt = states.params, states.obs, states.memory, states.dt
     pre = jax.jit(jax.vmap(functools.partial(prelude, config)))(params, obs, memory, dt)
-    need_idx = np.flatnonzero(np.asarray(~pre.nominal_safe))
-    n_need = int(need_idx.size)
-    if need_idx.size == 0:
-        need_idx = np.zeros(1, np.int64)
-    round_idx = need_idx[np.arange(capacity) % need_idx.size]
-    pick = functools.partial(jax.tree.map, lambda x: x[round_idx])
-    r_params, r_obs, r_memory, r_pre = pick(params), pick(obs), pick(memory), pick(pre)
-    r_velocities = jax.jit(jax.vmap(_window_velocities(config)))(
-        r_params, r_memory, r_pre
-    )
+    rounds = _round_inputs(config, params, obs, memory, pre, capacity)
     ev = jax.jit(
         lambda: _compacted_evasion(config, params, obs, memory, pre, capacity)
     )()
@@ -197,11 +268,10 @@ def _step_inputs(config: Config, states: StateBatch, capacity: int) -> SimpleNam
     return SimpleNamespace(
         params=params, obs=obs, memory=memory, dt=dt, scenario=states.scenario,
         usv=usv, t=states.step.astype(dt.dtype) * dt, k=states.step, pre=pre,
-        r_params=r_params, r_obs=r_obs, r_memory=r_memory, r_pre=r_pre,
-        r_velocities=r_velocities, ev_velocity=ev[0], has_choice=ev[1],
+        ev_velocity=ev[0], has_choice=ev[1],
         heading_cmd=heading_cmd, speed_cmd=speed_cmd, mode=mode, metrics0=metrics0,
         true_obstacles=obs.obstacles,  # noise-free encounters: seen = true
-        n_need=n_need,
+        **rounds,
     )  # fmt: skip
 
 
@@ -209,13 +279,37 @@ def _one(tree):
     return jax.tree.map(lambda x: x[0], tree)
 
 
+def _whole_rounds(count: int, slots: int, batch: int) -> float:
+    """Calls per scenario-step of a part run on whole rounds of ``slots``."""
+    return -(-count // slots) * slots / batch
+
+
+def call_weights(config: Config, info: dict, batch: int) -> dict[str, float]:
+    """How often the engine runs each evade part per scenario-step on the batch:
+    windows and selection on whole rounds of ``capacity`` needing scenarios; the
+    screen on whole rounds of ``capacity`` pairs; the exact VO on whole rounds of
+    ``fallback_slots`` undecided pairs (all pairs, in rounds of ``capacity``, where
+    the screen does not apply)."""
+    cap = info["capacity"]
+    per_scenario = _whole_rounds(info["n_need"], cap, batch)
+    if screen_applies(config):
+        screen = _whole_rounds(info["n_pairs"], cap, batch)
+        exact = _whole_rounds(info["n_undecided"], info["fallback_slots"], batch)
+    else:
+        screen, exact = 0.0, _whole_rounds(info["n_pairs"], cap, batch)
+    return {WINDOW: per_scenario, SCREEN: screen, EXACT: exact, SELECTION: per_scenario}
+
+
 def step_parts(config: Config, states: StateBatch, capacity: int):
     """Per-part functions of one simulator step and their batched inputs.
 
     Returns:
         (parts: name → (batched jitted fn, args), in step order; single: name →
-        (fn, one-scenario args) for the operation count; info dict with ``n_need``
-        (states needing the grid), ``rounds`` and ``capacity``).
+        (fn, one-scenario or one-pair args) for the operation count; info dict with
+        ``n_need`` (states needing the grid), ``rounds``, ``capacity``, ``n_pairs``
+        (their in-risk pairs), ``n_undecided`` (pairs the screen leaves undecided),
+        ``fallback_slots``, ``slots`` (name → calls per timed call) and
+        ``obstacle_slots``).
     """
     x = _step_inputs(config, states, capacity)
     parts, single = {}, {}
@@ -236,8 +330,17 @@ def step_parts(config: Config, states: StateBatch, capacity: int):
         jax.jit(_whole_step(config, capacity)),
         (x.params, x.memory, x.dt, x.scenario, x.usv, x.t, x.k, x.metrics0),
     )
-    rounds = -(-x.n_need // capacity)
-    return parts, single, dict(n_need=x.n_need, rounds=rounds, capacity=capacity)
+    batch = x.dt.shape[0]
+    slots = {name: batch for name in single}
+    slots |= {WINDOW: capacity, SCREEN: capacity, SELECTION: capacity}
+    slots[EXACT] = x.fallback_slots
+    info = dict(
+        n_need=x.n_need, rounds=-(-x.n_need // capacity), capacity=capacity,
+        n_pairs=x.n_pairs, n_undecided=x.n_undecided,
+        fallback_slots=x.fallback_slots, slots=slots,
+        obstacle_slots=x.obs.obstacles.length.shape[-1],
+    )  # fmt: skip
+    return parts, single, info
 
 
 # --------------------------------------------------------------------------------------
@@ -264,33 +367,35 @@ def _time_parts(parts, batch: int, log: Callable[[str], None]) -> list[dict]:
                 cpu_per_wall=statistics.median(x[2] for x in t),
             )
         )
-        log(f"{name:<34}{median * 1e6:>10.0f} µs (best {best * 1e6:.0f})")
+        log(f"{name:<{NAME_WIDTH}}{median * 1e6:>10.0f} µs (best {best * 1e6:.0f})")
     return rows
 
 
-def _operation_table(single, rows, batch: int, capacity: int, ghz: float) -> dict:
-    """Per part: operation counts of one call, XLA's flops, the one-core bound and
-    the best measured time per call (ns)."""
+def _operation_table(single, rows, slots: dict[str, int], ghz: float) -> dict:
+    """Per part: operation counts of one call (one scenario or one pair), XLA's
+    flops, the one-core bound and the best measured time per call (ns); ``slots``:
+    calls per timed call of each part."""
     timed = {r["part"]: r for r in rows}
     flops = {}
     for name, (fn, args) in single.items():
         counts = count_ops(jax.make_jaxpr(fn)(*args))
         counts["xla_flops"] = xla_flops(name, fn, *args)
-        per_call = capacity if name.startswith("evade/") else batch
         counts["bound_ns_1core"] = bound_s(counts, ghz) * 1e9
-        counts["best_ns"] = timed[name]["best_us_per_step"] * 1e3 / per_call
+        counts["best_ns"] = timed[name]["best_us_per_step"] * 1e3 / slots[name]
         flops[name] = counts
     return flops
 
 
-def _per_step_ops(flops: dict, evaluations: float) -> dict[str, float]:
-    """Operations per scenario-step: the cheap parts once, ``evaluations`` evades."""
+def _per_step_ops(flops: dict, weights: dict[str, float]) -> dict[str, float]:
+    """Operations per scenario-step: the cheap parts once, each evade part
+    ``weights[part]`` times (:func:`call_weights`)."""
     per_step = dict.fromkeys(FLOP_CATEGORIES, 0.0)
-    for name in ("observe", "prelude", "finish", "metrics", "vehicle update"):
+    once = dict.fromkeys(
+        ("observe", "prelude", "finish", "metrics", "vehicle update"), 1.0
+    )
+    for name, times in (once | weights).items():
         for k in FLOP_CATEGORIES:
-            per_step[k] += flops[name][k]
-    for k in FLOP_CATEGORIES:
-        per_step[k] += evaluations * flops["evade/one round"][k]
+            per_step[k] += times * flops[name][k]
     return per_step
 
 
@@ -320,10 +425,10 @@ def run_profile(
     rows = _time_parts(parts, batch, log)
     ghz = cpu_ghz()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
-    flops = _operation_table(single, rows, batch, cap, ghz)
-    # evade runs on whole compaction rounds: rounds × capacity evaluations per step
-    evaluations = info["rounds"] * cap / batch
-    per_step = _per_step_ops(flops, evaluations)
+    flops = _operation_table(single, rows, info["slots"], ghz)
+    # the engine runs each evade part on whole rounds (call_weights)
+    weights = call_weights(states.config, info, batch)
+    per_step = _per_step_ops(flops, weights)
     whole = next(r for r in rows if r["part"] == "whole step (one jit)")
     return {
         "batch": batch,
@@ -331,7 +436,15 @@ def run_profile(
         "capacity": cap,
         "grid_fraction": info["n_need"] / batch,
         "rounds": info["rounds"],
-        "evade_evaluations_per_step": evaluations,
+        "evade_evaluations_per_step": weights[WINDOW],
+        "vo_screen": screen_applies(states.config),
+        "obstacle_slots": info["obstacle_slots"],
+        "pairs_per_step": info["n_pairs"] / batch,
+        "undecided_pairs_per_step": info["n_undecided"] / batch,
+        "pair_rounds": -(-info["n_pairs"] // cap),
+        "fallback_slots": info["fallback_slots"],
+        "fallback_rounds": -(-info["n_undecided"] // info["fallback_slots"]),
+        "calls_per_step": weights,
         "dispatch_overhead_us": overhead * 1e6,
         "parts": rows,
         "flops_per_call": flops,
@@ -349,58 +462,81 @@ def run_profile(
 
 
 def _operation_lines(record: dict[str, Any]) -> list[str]:
+    w = NAME_WIDTH
     lines = [
-        f"{'part':<31}"
+        f"{'part':<{w}}"
         + "".join(f"{k[:7]:>9}" for k in FLOP_CATEGORIES)
         + f"{'XLA':>9}{'bound ns':>10}{'best ns':>9}",
     ]
     for name, c in record["flops_per_call"].items():
         xla = c.get("xla_flops")
         lines.append(
-            f"{name:<31}"
+            f"{name:<{w}}"
             + "".join(f"{c[k]:>9.0f}" for k in FLOP_CATEGORIES)
             + (f"{xla:>9.0f}" if xla is not None else f"{'n/a':>9}")
             + f"{c['bound_ns_1core']:>10.0f}{c['best_ns']:>9.0f}"
         )
     ps = record["flops_per_step"]
     lines.append(
-        f"{'per scenario-step':<31}"
+        f"{'per scenario-step':<{w}}"
         + "".join(f"{ps[k]:>9.0f}" for k in FLOP_CATEGORIES)
-        + f"  (evade × {record['evade_evaluations_per_step']:.2f})"
+    )
+    calls = record["calls_per_step"]
+    lines.append(
+        "  (the cheap parts once; calls per scenario-step, whole rounds: "
+        + ", ".join(
+            f"{name.split('/')[1].split(' (')[0]} × {n:.3f}"
+            for name, n in calls.items()
+        )
+        + ")"
     )
     return lines
 
 
-def format_profile(record: dict[str, Any]) -> str:
-    """Human-readable profile and roofline of a :func:`run_profile` record."""
+def _header(record: dict[str, Any]) -> list[str]:
     prov = record["provenance"]
-    lines = [
+    screen = "" if record["vo_screen"] else " (VO screen off: all pairs exact)"
+    return [
         f"ttavo bench --profile — one simulator step at batch {record['batch']} "
         f"({record['dtype']}, capacity {record['capacity']}, grid fraction "
         f"{record['grid_fraction']:.2f}: {record['rounds']} compaction rounds)",
+        f"pairs (needing scenario, in-risk obstacle) {record['pairs_per_step']:.3f} "
+        f"per scenario-step ({record['pair_rounds']} rounds of {record['capacity']}); "
+        f"with an undecided candidate {record['undecided_pairs_per_step']:.3f} "
+        f"({record['fallback_rounds']} rounds of {record['fallback_slots']}){screen}",
         f"device {prov['device']}, {record['cpu_count']} CPUs, JAX "
         f"{prov['jax']}, XLA_FLAGS={prov['xla_flags'] or '(none)'!r}, load "
         f"average {fmt_load(record['load_average'])}; a trivial jitted call costs "
         f"{record['dispatch_overhead_us']:.0f} µs",
         machine_line(record),
+    ]
+
+
+def format_profile(record: dict[str, Any]) -> str:
+    """Human-readable profile and roofline of a :func:`run_profile` record."""
+    w = NAME_WIDTH
+    lines = [
+        *_header(record),
         "",
-        f"{'part':<34}{'µs/step':>10}{'best µs':>10}{'ns/scenario':>13}{'CPU':>6}",
+        f"{'part':<{w}}{'µs/step':>10}{'best µs':>10}{'ns/scenario':>13}{'CPU':>6}",
     ]
     for r in record["parts"]:
         lines.append(
-            f"{r['part']:<34}{r['us_per_step']:>10.0f}{r['best_us_per_step']:>10.0f}"
+            f"{r['part']:<{w}}{r['us_per_step']:>10.0f}{r['best_us_per_step']:>10.0f}"
             f"{r['ns_per_scenario']:>13.0f}{r['cpu_per_wall']:>6.2f}"
         )
     roof = record["roofline"]
     lines += [
         "(each part jitted and vmapped on its own; median of the medians and best of "
-        f"{PROFILE_ROUNDS} interleaved rounds of ≥ 5 calls; "
-        "'evade/one round' is one vmapped evade over `capacity` scenarios — the "
-        "compacted evade runs `rounds` of them and gathers/scatters around them)",
+        f"{PROFILE_ROUNDS} interleaved rounds of ≥ 5 calls; each 'evade/…' part is "
+        "one round of the engine: window and selection over `capacity` needing "
+        "scenarios, the pair VO screen over `capacity` pairs, the exact pair VO over "
+        f"{record['fallback_slots']} undecided pairs — the compacted evade runs them "
+        "in rounds and gathers/scatters around them)",
         "",
-        "operations per call, one scenario (jaxpr count, loops multiplied out; XLA's "
-        "cost analysis counts loop bodies once); compute bound on one core vs the "
-        "best measured time per scenario:",
+        "operations per call, one scenario or one pair (jaxpr count, loops multiplied "
+        "out; XLA's cost analysis counts loop bodies once); compute bound on one core "
+        "vs the best measured time per call:",
         *_operation_lines(record),
         "",
         f"roofline: {roof['cores']} cores × {roof['ghz']:.2f} GHz; results/cycle/core "
