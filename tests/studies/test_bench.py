@@ -20,7 +20,7 @@ import pytest
 from bench_cases import benchmark_and_paper, jax_trajectory
 
 from ttavo_jax.cli import main
-from ttavo_jax.studies import bench, bench_inputs, profile, roofline
+from ttavo_jax.studies import bench, bench_inputs, profile, profile_report, roofline
 
 ROOT = Path(__file__).resolve().parents[2]
 PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "device"}
@@ -208,7 +208,7 @@ def test_profile_record(tmp_path, capsys, monkeypatch):
     assert record["capacity"] == 8 and record["roofline"]["bound_steps_per_s"] > 0
     _check_profile_weights(record)
     assert PROVENANCE_KEYS <= set(record["provenance"])
-    text = profile.format_profile(record)
+    text = profile_report.format_profile(record)
     assert "roofline" in text and "whole step (one jit)" in text
     assert f"{record['pairs_per_step']:.3f} per scenario-step" in text
     assert profile.EXACT in text and "pair VO exact ×" in text

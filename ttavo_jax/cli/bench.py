@@ -134,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
             record = run_avoid_benchmark(args.avoid, log)
             text = format_avoid(record)
         elif args.profile:
-            from ttavo_jax.studies.profile import format_profile, run_profile
+            from ttavo_jax.studies.profile import run_profile
+            from ttavo_jax.studies.profile_report import format_profile
 
             record = run_profile(
                 args.profile_batch, args.steps, args.capacity, dtype, args.seed, log
