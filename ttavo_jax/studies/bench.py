@@ -52,7 +52,7 @@ from ttavo_jax.studies.bench_inputs import (
 
 DEFAULT_BATCHES = (1, 64, 1024, 4096)
 DEFAULT_STEPS = 300  # K: 30 s at Δt = 0.1 s
-DEFAULT_CAPACITY = 64  # compaction slots (docs/design.md, "Cost of one planner step")
+DEFAULT_CAPACITY = 128  # compaction slots (docs/design.md, "Cost of one planner step")
 MODES_CHUNK = 128  # scenarios per run when counting the rollout modes
 NUMPY_SCENARIOS = 16  # NumPy baseline runs: timed, and the planner-step states
 
