@@ -101,8 +101,9 @@ def test_screen_decides_as_the_exact_test(dtype, tight):
         params = jax.tree.map(lambda x: jnp.asarray(x, dtype), Params())
 
         def both(*case):
-            screened = vo.screened_forbidden(CONFIG, params, *case)
-            exact = vo.obstacle_forbidden(CONFIG, params, *case)[0]
+            g, vx, vy = vo.PairGeometry(*case[:7]), case[7], case[8]
+            screened = vo.screened_forbidden(CONFIG, params, g, vx, vy)
+            exact = vo.obstacle_forbidden(CONFIG, params, g, vx, vy)[0]
             return screened, exact
 
         (forb, undecided), exact = jax.jit(jax.vmap(both))(*case)

@@ -23,6 +23,8 @@ decision outside the band. If r0 is already inside D̄ every candidate is forbid
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
@@ -316,18 +318,32 @@ def relative_velocity(
     return c * wx + s * wy, -s * wx + c * wy
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PairGeometry:
+    """One obstacle slot as one (scenario, obstacle) pair's VO needs it (leading axes:
+    pairs, when batched)."""
+
+    r0: jax.Array  # (2,) m, the USV in the obstacle frame
+    a: jax.Array  # () m, semi-axes of D_obs
+    b: jax.Array  # () m
+    sd0: jax.Array  # () m, sd(p_USV, D_obs)
+    r_disc: jax.Array  # () m
+    velocity: jax.Array  # (2,) m/s, the obstacle's
+    heading: jax.Array  # () rad, the obstacle's
+
+
+def _pair_terms(params: Params, g: PairGeometry, vx: ArrayLike, vy: ArrayLike):
+    wx, wy = relative_velocity(vx, vy, g.velocity, g.heading)
+    return (
+        wx,
+        wy,
+        segment_terms_xy(g.r0[0], g.r0[1], wx, wy, params.horizon, g.a, g.b, g.sd0),
+    )
+
+
 def screened_forbidden(
-    config: Config,
-    params: Params,
-    r0: ArrayLike,
-    a: ArrayLike,
-    b: ArrayLike,
-    sd0: ArrayLike,
-    r_disc: ArrayLike,
-    obstacle_velocity: ArrayLike,
-    obstacle_heading: ArrayLike,
-    vx: ArrayLike,
-    vy: ArrayLike,
+    config: Config, params: Params, g: PairGeometry, vx: ArrayLike, vy: ArrayLike
 ) -> tuple[jax.Array, jax.Array]:
     """V_obs of ONE obstacle without the end-point iteration, where bounds decide it.
 
@@ -336,24 +352,18 @@ def screened_forbidden(
     distance is replaced by :func:`endpoint_bounds` widened by ``SCREEN_SLACK``
     (+ 1e-5 relative), which is larger than the iteration's error, so a candidate the
     bounds decide is decided as by ``clearance ≤ vo_margin``. The rest are flagged
-    ``undecided``; the caller evaluates them with :func:`segment_clearance_xy`.
+    ``undecided``; the caller evaluates them with :func:`obstacle_forbidden`.
 
     Args:
-        r0: (2,) m, the USV in the obstacle frame; a, b, sd0, r_disc: () m.
-        obstacle_velocity: (2,) m/s; obstacle_heading: () rad.
-        vx, vy: (…) m/s, the candidates' components.
+        g: the obstacle slot; vx, vy: (…) m/s, the candidates' components.
 
     Returns:
         (forbidden (…) bool, valid where not undecided; undecided (…) bool).
     """
-    r0 = jnp.asarray(r0)
-    wx, wy = relative_velocity(vx, vy, obstacle_velocity, obstacle_heading)
-    enters, inside_value, near_value, ex, ey = segment_terms_xy(
-        r0[0], r0[1], wx, wy, params.horizon, a, b, sd0
-    )
-    lower, upper = endpoint_bounds(ex, ey, a, b)
+    _, _, (enters, inside_value, near_value, ex, ey) = _pair_terms(params, g, vx, vy)
+    lower, upper = endpoint_bounds(ex, ey, g.a, g.b)
     slack = SCREEN_SLACK + 1e-5 * (jnp.abs(ex) + jnp.abs(ey))
-    margin = config.vo_margin
+    margin, r_disc = config.vo_margin, g.r_disc
     near = near_value - r_disc <= margin
     end_forbidden = upper + slack - r_disc <= margin
     end_clear = lower - slack - r_disc > margin
@@ -363,33 +373,22 @@ def screened_forbidden(
 
 
 def obstacle_forbidden(
-    config: Config,
-    params: Params,
-    r0: ArrayLike,
-    a: ArrayLike,
-    b: ArrayLike,
-    sd0: ArrayLike,
-    r_disc: ArrayLike,
-    obstacle_velocity: ArrayLike,
-    obstacle_heading: ArrayLike,
-    vx: ArrayLike,
-    vy: ArrayLike,
+    config: Config, params: Params, g: PairGeometry, vx: ArrayLike, vy: ArrayLike
 ) -> tuple[jax.Array, jax.Array]:
     """(forbidden (…) bool, clearance (…) m) of ONE obstacle, as
     :func:`velocity_clearance` and :func:`forbidden` give them (arguments as
     :func:`screened_forbidden`)."""
-    r0 = jnp.asarray(r0)
-    wx, wy = relative_velocity(vx, vy, obstacle_velocity, obstacle_heading)
+    wx, wy, _ = _pair_terms(params, g, vx, vy)
     clear = segment_clearance_xy(
-        r0[0],
-        r0[1],
+        g.r0[0],
+        g.r0[1],
         wx,
         wy,
         params.horizon,
-        a,
-        b,
-        r_disc,
-        sd0,
+        g.a,
+        g.b,
+        g.r_disc,
+        g.sd0,
         config.vo_newton_iterations,
         config.vo_bisections,
     )

@@ -31,7 +31,12 @@ import jax.numpy as jnp
 
 from ttavo_jax.core.planner import Prelude, finish, prelude, select, window_components
 from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory
-from ttavo_jax.core.vo import obstacle_forbidden, screen_applies, screened_forbidden
+from ttavo_jax.core.vo import (
+    PairGeometry,
+    obstacle_forbidden,
+    screen_applies,
+    screened_forbidden,
+)
 
 FALLBACK_SLOTS = 16  # pairs per round of the exact evaluation of undecided pairs
 
@@ -138,10 +143,10 @@ def _windows(config, params, memory, pre, order, count, capacity):
     return jax.lax.fori_loop(0, (count + capacity - 1) // capacity, body, init)
 
 
-def _pair_geometry(obs, pre, scenario, slot):
-    """Per pair: the obstacle slot's geometry (``vo.screened_forbidden`` arguments)."""
+def pair_geometry(obs: Observation, pre: Prelude, scenario, slot) -> PairGeometry:
+    """The (scenario, obstacle) pairs' slot geometry; ``scenario``, ``slot``: (P,)."""
     ob = obs.obstacles
-    return (
+    return PairGeometry(
         pre.r0[scenario, slot],
         pre.a[scenario, slot],
         pre.b[scenario, slot],
@@ -149,13 +154,6 @@ def _pair_geometry(obs, pre, scenario, slot):
         pre.r_disc[scenario, slot],
         ob.velocity[scenario, slot],
         ob.heading[scenario, slot],
-    )
-
-
-def _pair_fn(config, fn):
-    """vmapped over pairs: params, geometry, candidates (vx, vy) → ``fn``."""
-    return jax.vmap(
-        lambda params, geometry, vx, vy: fn(config, params, *geometry, vx, vy)
     )
 
 
@@ -174,15 +172,15 @@ def _pair_forbidden(config, params, obs, pre, windows, position, capacity):
     keep_clearance = config.emergency == "max-clearance"
     forb0 = jnp.zeros(windows.vx.shape, jnp.uint8)
     worst0 = jnp.full(windows.vx.shape, jnp.inf, windows.vx.dtype)
-    screened = _pair_fn(config, screened_forbidden)
-    exact = _pair_fn(config, obstacle_forbidden)
+    screened = jax.vmap(functools.partial(screened_forbidden, config))
+    exact = jax.vmap(functools.partial(obstacle_forbidden, config))
 
     def inputs(src, valid):
         scenario, slot = src // n_slots, src % n_slots
         row = position[scenario]
         args = (
             _take(params, scenario),
-            _pair_geometry(obs, pre, scenario, slot),
+            pair_geometry(obs, pre, scenario, slot),
             windows.vx[row],
             windows.vy[row],
         )
@@ -236,9 +234,7 @@ def _compacted_evasion(config, params, obs, memory, pre, capacity: int):
     order, count = _compaction_order(need, capacity)
     position = jnp.cumsum(need, dtype=jnp.int32) - 1
     windows = _windows(config, params, memory, pre, order, count, capacity)
-    forb, worst = _pair_forbidden(
-        config, params, obs, pre, windows, position, capacity
-    )
+    forb, worst = _pair_forbidden(config, params, obs, pre, windows, position, capacity)
     # Built from per-scenario arrays so that, under shard_map, they vary like them.
     init = (
         jnp.zeros_like(pre.v_nom),

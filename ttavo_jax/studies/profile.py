@@ -51,6 +51,7 @@ from ttavo_jax.sim.batch_planner import (
     FALLBACK_SLOTS,
     _compacted_evasion,
     batch_planner,
+    pair_geometry,
 )
 from ttavo_jax.studies.bench import (
     DEFAULT_STEPS,
@@ -143,9 +144,9 @@ def _part_functions(config: Config) -> dict[str, tuple[Callable, tuple[str, ...]
 
 
 def _pair_part(config: Config, fn: Callable) -> Callable:
-    """One pair: params, geometry (r0, a, b, sd0, r_disc, obstacle velocity and
-    heading), candidate components (vx, vy) → ``fn`` (a ``vo`` per-obstacle test)."""
-    return lambda params, geometry, vx, vy: fn(config, params, *geometry, vx, vy)
+    """One pair: params, ``vo.PairGeometry``, candidate components (vx, vy) → ``fn``
+    (a ``vo`` per-obstacle test)."""
+    return functools.partial(fn, config)
 
 
 def _metrics_part(metrics, obs, true_obstacles, params, pre, mode, dt):
@@ -204,11 +205,7 @@ def _round_inputs(config, params, obs, memory, pre, capacity: int) -> dict:
     win_fn = jax.jit(jax.vmap(_part_functions(config)[WINDOW][0]))
     windows = win_fn(*(take(lambda x: x[n_idx], a) for a in (params, pre, memory)))
     rows = np.maximum(row_of[scen], 0)
-    ob = obs.obstacles
-    geometry = tuple(
-        x[scen, slot]
-        for x in (pre.r0, pre.a, pre.b, pre.sd0, pre.r_disc, ob.velocity, ob.heading)
-    )
+    geometry = pair_geometry(obs, pre, scen, slot)
     p_all = (
         take(lambda x: x[scen], params),
         geometry,
