@@ -7,6 +7,11 @@
   memory; two scenarios whose HROV routes differ only after a later waypoint (same
   observations until the HROV reaches it) give the same commands bit for bit.
 * The tether schedule of a maneuver keeps the rates and reaches d_UH + slack.
+* A two-phase maneuver's predicted path converges on its first, then its second
+  target, within the speed limit; the refinement perturbs the best maneuvers
+  deterministically; a re-plan finds a safe maneuver around a parked vessel.
+* The current estimate comes from the observed ground velocity and the last command
+  (zero when they agree, bounded), and the prediction compensates it.
 * Safe in the paper scenario (slow).
 * The tuner refuses it (``params.planner``).
 """
