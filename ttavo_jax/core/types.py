@@ -182,7 +182,11 @@ class Params:
 PARAM_KEYS = tuple(f.name for f in dataclasses.fields(Params))
 # The rh-search planner's own parameters (the VO planners never read them).
 RH_PARAM_KEYS = (
-    "replan_period", "rh_horizon", "rh_margin_cap", "rh_tracking_gain", "rh_switch_cost"
+    "replan_period",
+    "rh_horizon",
+    "rh_margin_cap",
+    "rh_tracking_gain",
+    "rh_switch_cost",
 )
 
 
