@@ -75,8 +75,8 @@ VARIANTS = {
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_engine_variants_decide_as_plan_step(variant):
     dtype, options = VARIANTS[variant]
-    _, _, _, traj, _, ref = _engine_and_reference(dtype, options, 8, 200)
-    assert np.any(traj.mode != MODE_NOMINAL)
+    _, _, _, traj, _, ref = _engine_and_reference(dtype, options, 6, 150)
+    assert np.any(traj.mode == MODE_EVASIVE) and np.any(traj.mode == MODE_EMERGENCY)
     np.testing.assert_array_equal(traj.mode, ref.mode)
     np.testing.assert_array_equal(traj.v_cmd, ref.velocity_cmd)
     np.testing.assert_array_equal(traj.psi_cmd, ref.heading_cmd)
