@@ -7,7 +7,6 @@ setting). For float32 results that do not depend on the batch size, call
 
 from importlib import metadata as _metadata
 
-from ttavo_jax.core.planner import plan_step
 from ttavo_jax.core.types import (
     Config,
     Observation,
@@ -17,6 +16,7 @@ from ttavo_jax.core.types import (
     PlanOutput,
     Scenario,
 )
+from ttavo_jax.planners.tta_vo.planner import plan_step
 from ttavo_jax.runtime import deterministic_cpu, provenance
 from ttavo_jax.sim.rollout import rollout, rollout_batch
 

@@ -22,10 +22,11 @@ import numpy as np
 import pytest
 
 from ttavo_jax.config.scenario import paper_scenario
+from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.loop import closed_loop_step, initial_state, observe
-from ttavo_jax.core.planner import tether_radius, window_size
-from ttavo_jax.core.soft import Temperatures, soft_plan_step
 from ttavo_jax.core.vehicles import usv_step
+from ttavo_jax.planners.tta_vo.planner import window_size
+from ttavo_jax.planners.tta_vo.soft import Temperatures, soft_plan_step
 from ttavo_jax.sim.build import build
 
 GRID = dict(heading_samples=40, speed_samples=5, boundary_samples=36, depth_layers=4)

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from ttavo_jax.core.geometry import wrap
-from ttavo_jax.core.planner import plan_step, window_size
 from ttavo_jax.core.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL, Config
+from ttavo_jax.planners.tta_vo.planner import plan_step, window_size
 from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.studies.bench_inputs import encounter_batch, planner_inputs
 

@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 from ttavo_jax.config.scenario import paper_scenario, parse_scenario
-from ttavo_jax.core.planner import plan_step
 from ttavo_jax.core.types import (
     PARAM_KEYS,
     STATIC_KEYS,
@@ -29,6 +28,7 @@ from ttavo_jax.core.types import (
     PlannerMemory,
 )
 from ttavo_jax.io.trajectory import load_trajectory, save_trajectory, trajectory_arrays
+from ttavo_jax.planners.tta_vo.planner import plan_step
 from ttavo_jax.sim.build import build
 from ttavo_jax.sim.rollout import rollout
 from ttavo_jax.studies.run import metrics_summary

@@ -18,7 +18,6 @@ from bench_cases import (
 from conftest import make_state, random_states
 
 from ttavo_jax.core.guidance import los_nominal
-from ttavo_jax.core.planner import plan_step, window_size
 from ttavo_jax.core.types import (
     MODE_EMERGENCY,
     MODE_EVASIVE,
@@ -26,7 +25,8 @@ from ttavo_jax.core.types import (
     Config,
     Params,
 )
-from ttavo_jax.core.vo import candidate_headings
+from ttavo_jax.planners.tta_vo.planner import plan_step, window_size
+from ttavo_jax.planners.tta_vo.vo import candidate_headings
 from ttavo_jax.studies import numpy_baseline
 from ttavo_jax.studies.numpy_baseline import TRAJECTORY_NAMES, numpy_rollout
 

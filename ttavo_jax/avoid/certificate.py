@@ -9,7 +9,7 @@ A certificate is any trajectory of the USV and of the tether length that
 * keeps L_{−1} = L0, L0 ≤ L_k ≤ L_max and −recovery_rate·Δt ≤ L_k − L_{k−1} ≤
   release_rate·Δt;
 * is scored by the metrics code of every planner run (``core.metrics.step_metrics`` with
-  ``core.planner.tether_radius`` from the state at step k and L_{k−1}) with
+  ``core.envelope.tether_radius`` from the state at step k and L_{k−1}) with
   d_bd,min > 0 and m_tet,min > 0.
 
 The planner's own rules (heading window, starboard side, speed_min) do not apply, and the
@@ -30,9 +30,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.metrics import METRIC_ITERATIONS, step_metrics
-from ttavo_jax.core.planner import tether_radius
 from ttavo_jax.core.types import Config, Observation, Params, Scenario
 from ttavo_jax.core.vehicles import (
     UsvState,

@@ -17,7 +17,7 @@ key optional (docs/files.md lists each key and its check):
 * ``[params]``: the starting point — docs/method.md §4 keys (static ones too: the
   planner variant and extensions under which the tuning runs) and ``planner``;
 * ``[bounds]``: ``key = [low, high]``, optimise that key inside (low, high);
-* ``[temperatures]``: :class:`ttavo_jax.core.soft.Temperatures`;
+* ``[temperatures]``: :class:`ttavo_jax.planners.tta_vo.soft.Temperatures`;
 * ``[objective]``: :class:`ttavo_jax.core.soft_rollout.Objective`.
 
 Parameters stay valid because the optimiser works on unconstrained raw values θ
@@ -46,8 +46,9 @@ import jax.numpy as jnp
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import parse_sweep
-from ttavo_jax.core import soft, soft_rollout
+from ttavo_jax.core import soft_rollout
 from ttavo_jax.core.types import MODELS, STATIC_KEYS, Config, Params
+from ttavo_jax.planners.tta_vo import soft
 from ttavo_jax.sim.encounters import EncounterSpec
 
 # Tunable keys and their default transform: "log" (p₀·e^θ) or (low, high) (sigmoid).

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from ttavo_jax.core.geometry import safe_norm, safe_sqrt
+from ttavo_jax.core.types import Config, Observation, Params
 
 DEGENERATE_MINOR = 1e-6  # m, b = c when L ≤ d (docs/method.md §2)
 
@@ -224,3 +225,20 @@ def disc_radius(
     r = layer_max_distance(section, n_theta, mode)
     r = jnp.where(section.nonempty, r, -jnp.inf)
     return jnp.maximum(jnp.max(r, axis=-1) + sampling_margin, safety_radius)
+
+
+def tether_radius(
+    config: Config, params: Params, obs: Observation, tether_length: ArrayLike
+) -> jax.Array:
+    """(N,) m, tether-aware r_disc,i from L_prev and the foci (eq. tether_domain)."""
+    return disc_radius(
+        obs.usv_position,
+        obs.hrov_position,
+        tether_length,
+        obs.obstacles.draft,
+        params.sampling_margin,
+        params.usv_safety_radius,
+        n_layers=config.depth_layers,
+        n_theta=config.boundary_samples,
+        mode=config.envelope_mode,
+    )

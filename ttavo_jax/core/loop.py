@@ -25,8 +25,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.metrics import StepMetrics, step_metrics
-from ttavo_jax.core.planner import tether_radius
 from ttavo_jax.core.types import (
     Config,
     Observation,

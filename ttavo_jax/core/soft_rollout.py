@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 
 from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_state
-from ttavo_jax.core.soft import Temperatures, soft_plan_step
 from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
 from ttavo_jax.core.vehicles import UsvState
+from ttavo_jax.planners.tta_vo.soft import Temperatures, soft_plan_step
 
 INACTIVE_CLEARANCE = 1e3  # m, stands for the +inf of inactive slots in the penalties
 

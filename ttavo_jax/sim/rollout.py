@@ -20,11 +20,11 @@ import jax.numpy as jnp
 from ttavo_jax.core.geometry import unit
 from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_state
 from ttavo_jax.core.metrics import RunMetrics
-from ttavo_jax.core.planner import window_size
-from ttavo_jax.core.rh_search import RhMemory, rh_batch_planner
 from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
 from ttavo_jax.core.vehicles import UsvState
-from ttavo_jax.sim.batch_planner import batch_planner
+from ttavo_jax.planners.rh_search.search import RhMemory, rh_batch_planner
+from ttavo_jax.planners.tta_vo.batch import batch_planner
+from ttavo_jax.planners.tta_vo.planner import window_size
 
 
 @jax.tree_util.register_dataclass

@@ -40,8 +40,8 @@ from ttavo_jax.core.types import (
     Params,
     PlannerMemory,
 )
+from ttavo_jax.planners.tta_vo.batch import batch_planner
 from ttavo_jax.runtime import provenance
-from ttavo_jax.sim.batch_planner import batch_planner
 from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.studies.bench_inputs import (
     DEFAULT_SEED,

@@ -33,7 +33,7 @@ from ttavo_jax.core.types import (
     Params,
     Scenario,
 )
-from ttavo_jax.core.vo import obstacle_frames
+from ttavo_jax.planners.tta_vo.vo import obstacle_frames
 
 
 def _kernel_default(fn, name: str) -> int:

@@ -5,7 +5,7 @@ Each part of a step (observe, prelude and its pieces, the compacted evade and on
 round of each of its parts, finish, metrics, the vehicle update, and the whole step in
 one jit) is jitted and vmapped on its own and timed on a batch of recorded closed-loop
 states (:func:`ttavo_jax.studies.bench_inputs.recorded_states`). The evade parts are
-those of the engine (:mod:`ttavo_jax.sim.batch_planner`): the candidate window of a
+those of the engine (:mod:`ttavo_jax.planners.tta_vo.batch`): the candidate window of a
 scenario whose v_nom is forbidden, the VO screen of one (scenario, in-risk obstacle)
 pair, the exact VO of a pair the screen leaves undecided, and the selection. The
 elementwise operations of each part are counted on its jaxpr
@@ -29,16 +29,22 @@ import numpy as np
 
 from ttavo_jax.core.loop import observe
 from ttavo_jax.core.metrics import RunMetrics, step_metrics
-from ttavo_jax.core.planner import (
+from ttavo_jax.core.types import Config
+from ttavo_jax.core.vehicles import UsvState, usv_step
+from ttavo_jax.planners.tta_vo.batch import (
+    FALLBACK_SLOTS,
+    _compacted_evasion,
+    batch_planner,
+    pair_geometry,
+)
+from ttavo_jax.planners.tta_vo.planner import (
     finish,
     planner_radius,
     prelude,
     select,
     window_components,
 )
-from ttavo_jax.core.types import Config
-from ttavo_jax.core.vehicles import UsvState, usv_step
-from ttavo_jax.core.vo import (
+from ttavo_jax.planners.tta_vo.vo import (
     forbidden,
     obstacle_forbidden,
     obstacle_frames,
@@ -46,12 +52,6 @@ from ttavo_jax.core.vo import (
     screen_applies,
     screened_forbidden,
     velocity_clearance,
-)
-from ttavo_jax.sim.batch_planner import (
-    FALLBACK_SLOTS,
-    _compacted_evasion,
-    batch_planner,
-    pair_geometry,
 )
 from ttavo_jax.studies.bench import (
     DEFAULT_STEPS,

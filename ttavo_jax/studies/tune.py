@@ -1,7 +1,7 @@
 """Gradient-based tuning of the planner's parameters with optax (``ttavo tune``).
 
 The hard planner has no useful gradient, so the tuning differentiates the soft
-relaxation of :mod:`ttavo_jax.core.soft` (``soft_rollout.batch_objective``) through
+relaxation of :mod:`ttavo_jax.planners.tta_vo.soft` (``soft_rollout.batch_objective``) through
 closed-loop rollouts of randomised encounters (:mod:`ttavo_jax.sim.encounters`), and
 judges the result with the HARD planner on held-out encounters (:mod:`.tune_eval`).
 The configuration is :class:`ttavo_jax.config.tune.TuneConfig`; the output folder's
@@ -40,8 +40,9 @@ import numpy as np
 import optax
 
 from ttavo_jax.config.tune import Transform, TuneConfig, params_from_raw
-from ttavo_jax.core import soft, soft_rollout
+from ttavo_jax.core import soft_rollout
 from ttavo_jax.core.types import Config, Params
+from ttavo_jax.planners.tta_vo import soft
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters
 from ttavo_jax.sim.rollout import windowed

@@ -58,13 +58,6 @@ from jax.typing import ArrayLike
 
 from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.guidance import los_nominal
-from ttavo_jax.core.planner import (
-    SOFT_TETHER_WEIGHT,
-    command_heading,
-    planner_radius,
-    selection_cost,
-    window_candidates,
-)
 from ttavo_jax.core.tether import (
     recovered_length,
     released_length,
@@ -73,7 +66,14 @@ from ttavo_jax.core.tether import (
     tether_excess,
 )
 from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory
-from ttavo_jax.core.vo import obstacle_frames, velocity_clearance
+from ttavo_jax.planners.tta_vo.planner import (
+    SOFT_TETHER_WEIGHT,
+    command_heading,
+    planner_radius,
+    selection_cost,
+    window_candidates,
+)
+from ttavo_jax.planners.tta_vo.vo import obstacle_frames, velocity_clearance
 
 LN2 = math.log(2.0)
 TINY = 1e-30

@@ -13,14 +13,15 @@ import numpy as np
 import pytest
 import reference as ref
 
-from ttavo_jax.core import guidance, vo
-from ttavo_jax.core.planner import (
+from ttavo_jax.core import guidance
+from ttavo_jax.core.types import Config, Params
+from ttavo_jax.planners.tta_vo import vo
+from ttavo_jax.planners.tta_vo.planner import (
     command_heading,
     heading_window,
     plan_step,
     window_size,
 )
-from ttavo_jax.core.types import Config, Params
 
 DT = 0.1
 PARAMS = Params.create(dtype=jnp.float64)
@@ -611,7 +612,11 @@ def test_float32_matches_float64_decisions(batch, scenario):
 @functools.lru_cache
 def _clearance_fn(config):
     def one(params, obs, out):
-        from ttavo_jax.core.vo import obstacle_frames, risk_set, velocity_clearance
+        from ttavo_jax.planners.tta_vo.vo import (
+            obstacle_frames,
+            risk_set,
+            velocity_clearance,
+        )
 
         r0, a, b, sd0 = obstacle_frames(obs.obstacles, obs.usv_position[:2])
         in_risk = risk_set(

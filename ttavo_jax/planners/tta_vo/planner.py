@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.core.envelope import disc_radius
+from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm, wrap
 from ttavo_jax.core.guidance import los_nominal
 from ttavo_jax.core.tether import (
@@ -34,7 +34,7 @@ from ttavo_jax.core.types import (
     PlannerMemory,
     PlanOutput,
 )
-from ttavo_jax.core.vo import (
+from ttavo_jax.planners.tta_vo.vo import (
     candidate_headings,
     candidate_speeds,
     candidate_velocities,
@@ -58,23 +58,6 @@ def planner_radius(
             draft.dtype
         )
     return tether_radius(config, params, obs, tether_length)
-
-
-def tether_radius(
-    config: Config, params: Params, obs: Observation, tether_length: ArrayLike
-) -> jax.Array:
-    """(N,) m, tether-aware r_disc,i from L_prev and the foci (eq. tether_domain)."""
-    return disc_radius(
-        obs.usv_position,
-        obs.hrov_position,
-        tether_length,
-        obs.obstacles.draft,
-        params.sampling_margin,
-        params.usv_safety_radius,
-        n_layers=config.depth_layers,
-        n_theta=config.boundary_samples,
-        mode=config.envelope_mode,
-    )
 
 
 def selection_cost(

@@ -1,4 +1,4 @@
-"""ttavo_jax.core.vo vs a brute-force τ × boundary clearance (docs/method.md §2, vo).
+"""ttavo_jax.planners.tta_vo.vo vs a brute-force τ × boundary clearance (docs/method.md §2, vo).
 
 docs/method.md §2 contract: a candidate whose exact clearance
 min_τ dist(r(τ), D_obs) − r_disc is ≥ 0.05 m must be safe, one whose clearance is
@@ -17,8 +17,9 @@ import reference as ref
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from ttavo_jax.core import geometry, vo
+from ttavo_jax.core import geometry
 from ttavo_jax.core.types import Config, Params
+from ttavo_jax.planners.tta_vo import vo
 
 SAFE_ABOVE = 0.05  # m, docs/method.md §2
 FORBIDDEN_BELOW = -1e-4  # m, docs/method.md §2

@@ -26,19 +26,20 @@ from conftest import make_state, random_states
 from jax.test_util import check_grads
 
 from ttavo_jax.config.scenario import parse_scenario
-from ttavo_jax.core import geometry, soft
-from ttavo_jax.core.planner import (
+from ttavo_jax.core import geometry
+from ttavo_jax.core.soft_rollout import soft_rollout
+from ttavo_jax.core.tether import tether_excess
+from ttavo_jax.core.types import Config, Params
+from ttavo_jax.planners.tta_vo import soft
+from ttavo_jax.planners.tta_vo.planner import (
     evade,
     plan_step,
     prelude,
     selection_cost,
     window_size,
 )
-from ttavo_jax.core.soft import Temperatures, soft_plan_step
-from ttavo_jax.core.soft_rollout import soft_rollout
-from ttavo_jax.core.tether import tether_excess
-from ttavo_jax.core.types import Config, Params
-from ttavo_jax.core.vo import (
+from ttavo_jax.planners.tta_vo.soft import Temperatures, soft_plan_step
+from ttavo_jax.planners.tta_vo.vo import (
     candidate_headings,
     candidate_speeds,
     candidate_velocities,

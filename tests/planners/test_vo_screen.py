@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import reference as ref
 
-from ttavo_jax.core import vo
 from ttavo_jax.core.types import Config, Params
+from ttavo_jax.planners.tta_vo import vo
 
 CONFIG = Config()
 

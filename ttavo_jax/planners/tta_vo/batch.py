@@ -29,9 +29,15 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ttavo_jax.core.planner import Prelude, finish, prelude, select, window_components
 from ttavo_jax.core.types import Config, Observation, Params, PlannerMemory
-from ttavo_jax.core.vo import (
+from ttavo_jax.planners.tta_vo.planner import (
+    Prelude,
+    finish,
+    prelude,
+    select,
+    window_components,
+)
+from ttavo_jax.planners.tta_vo.vo import (
     PairGeometry,
     obstacle_forbidden,
     screen_applies,

@@ -40,11 +40,10 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ttavo_jax.core import rh_refine
+from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.guidance import los_nominal
 from ttavo_jax.core.metrics import step_metrics
-from ttavo_jax.core.planner import tether_radius
 from ttavo_jax.core.types import (
     MODE_EVASIVE,
     MODE_NOMINAL,
@@ -53,6 +52,7 @@ from ttavo_jax.core.types import (
     Params,
 )
 from ttavo_jax.core.vehicles import obstacles_at
+from ttavo_jax.planners.rh_search import refine as rh_refine
 
 RH_SAMPLES = 61  # coarse samples over the horizon (step rh_horizon / 60), static
 OFFSET_RADII = (8.0, 15.0, 25.0, 35.0, 50.0, 70.0)  # m, polar grid of offsets

@@ -28,9 +28,14 @@ import pytest
 from conftest import make_state, random_states
 
 from ttavo_jax.config.scenario import paper_scenario
-from ttavo_jax.core import rh_search
-from ttavo_jax.core.rh_search import RhMemory, rh_batch_planner, rh_plan, tether_plan
 from ttavo_jax.core.types import Config, Observation, Params
+from ttavo_jax.planners.rh_search import search as rh_search
+from ttavo_jax.planners.rh_search.search import (
+    RhMemory,
+    rh_batch_planner,
+    rh_plan,
+    tether_plan,
+)
 from ttavo_jax.sim.build import build
 from ttavo_jax.sim.rollout import rollout
 
@@ -204,7 +209,7 @@ def test_two_phase_maneuver_switches_its_target():
 
 
 def test_refinement_perturbs_the_best_and_is_deterministic():
-    from ttavo_jax.core import rh_refine
+    from ttavo_jax.planners.rh_search import refine as rh_refine
 
     params = Params.create(jnp.float64)
     obs = _obs_straight()
