@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.core.types import MODELS, PLANNERS
+from ttavo_jax.core.types import MODELS
 
 
 def register(subparsers) -> None:
@@ -36,7 +36,12 @@ def register(subparsers) -> None:
         "(see --list), or a trajectory file (.npz) to run its scenario again",
     )
     p.add_argument("--list", action="store_true", help="list the built-in scenarios")
-    p.add_argument("--planner", choices=PLANNERS, help="override the file's planner")
+    p.add_argument(
+        "--planner",
+        metavar="P",
+        help="override the file's planner: a name (`ttavo planners`), "
+        "package.module:object or path/to/file.py:object",
+    )
     p.add_argument(
         "--set",
         action="append",

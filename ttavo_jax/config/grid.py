@@ -18,10 +18,10 @@ from typing import Any
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.params import check_param, check_params, load_params_file
+from ttavo_jax.config.planner_ref import planner_reference
 from ttavo_jax.core.types import (
     MODELS,
     PARAM_KEYS,
-    PLANNERS,
     STATIC_KEYS,
     Config,
     Params,
@@ -93,7 +93,7 @@ def setting_value(ctx: str, key: str, name: str, value: Any) -> Any:
     """Validate one grid / params value (a §4 key, ``planner`` or ``model``);
     ``key`` is the full key path for messages."""
     if name == "planner":
-        return kit.choice(ctx, key, value, PLANNERS)
+        return planner_reference(ctx, key, value)
     if name == "model":
         return kit.choice(ctx, key, value, MODELS)
     if name not in PARAM_KEYS and name not in STATIC_KEYS:

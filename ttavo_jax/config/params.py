@@ -17,11 +17,11 @@ from typing import Any
 
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
+from ttavo_jax.config.planner_ref import planner_reference
 from ttavo_jax.core.types import (
     EMERGENCIES,
     HEADING_SIDES,
     MODELS,
-    PLANNERS,
     RISK_SCREENINGS,
     TETHER_CONSTRAINTS,
 )
@@ -210,7 +210,7 @@ def apply_overrides(
     for source, values in overrides:
         for name, value in values.items():
             if name == "planner":
-                spec = spec.replace(planner=kit.choice(source, name, value, PLANNERS))
+                spec = spec.replace(planner=planner_reference(source, name, value))
                 continue
             if name == "model":
                 spec = spec.replace(model=kit.choice(source, name, value, MODELS))
@@ -219,7 +219,7 @@ def apply_overrides(
             sources[name] = source
     if planner is not None:
         spec = spec.replace(
-            planner=kit.choice("command line", "--planner", planner, PLANNERS)
+            planner=planner_reference("command line", "--planner", planner)
         )
     if model is not None:
         spec = spec.replace(model=kit.choice("command line", "--model", model, MODELS))

@@ -34,8 +34,10 @@ from typing import Any
 from ttavo_jax.config import imazu, kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.params import check_param, check_params
-from ttavo_jax.core.types import MODELS, PLANNERS
+from ttavo_jax.config.planner_ref import planner_param, planner_reference
+from ttavo_jax.core.types import MODELS
 from ttavo_jax.io.atomic import atomic_write
+from ttavo_jax.planners.registry import load as load_planner
 from ttavo_jax.sim.spec import (
     ALL_PARAM_KEYS,
     DEFAULT_MAX_OBSTACLES,
@@ -75,7 +77,7 @@ def parse_scenario(
     kit.check_keys(ctx, "", data, TOP_REQUIRED, TOP_OPTIONAL)
     planner = "tta-vo"
     if "planner" in data:
-        planner = kit.choice(ctx, "planner", data["planner"], PLANNERS)
+        planner = planner_reference(ctx, "planner", data["planner"])
     run = _parse_run(ctx, kit.table(ctx, "scenario", data["scenario"]))
     usv = _parse_usv(ctx, kit.table(ctx, "usv", data["usv"]))
     hrov = _parse_hrov(ctx, kit.table(ctx, "hrov", data["hrov"]))
@@ -88,6 +90,13 @@ def parse_scenario(
         table = kit.table(ctx, "params", data["params"])
         for name, value in table.items():
             params[name] = check_param(src.get(name, ctx), name, value)
+    own = {}
+    if "planner_params" in data:
+        table = kit.table(ctx, "planner_params", data["planner_params"])
+        chosen = load_planner(planner)
+        for name, value in table.items():
+            key = f"planner_params.{name}"
+            own[name] = planner_param(ctx, key, chosen, name, value)
     resolved = {**PARAM_DEFAULTS, **STATIC_DEFAULTS, **params}
     start = (*hrov["route"][0], hrov["hrov_position"][2])
     check_params(resolved, src, start, usv["usv_position"])
@@ -98,6 +107,7 @@ def parse_scenario(
         **noise,
         obstacles=obstacles,
         planner=planner,
+        planner_params=own,
         params=params,
     )
 
@@ -343,8 +353,10 @@ def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> Scena
     if name not in known:
         files = [k for k in known if imazu.number(k) is None]
         raise ConfigError(
-            label, "(file)", f"no such built-in scenario (have: {', '.join(files)}, "
-            f"{imazu.names()[0]} … {imazu.names()[-1]})"
+            label,
+            "(file)",
+            f"no such built-in scenario (have: {', '.join(files)}, "
+            f"{imazu.names()[0]} … {imazu.names()[-1]})",
         )
     n = imazu.number(name)
     if n is None:
@@ -379,5 +391,5 @@ def paper_scenario(planner: str = "tta-vo") -> ScenarioSpec:
     Args:
         planner: ``tta-vo`` | ``planar-vo`` | ``basic-vo``.
     """
-    planner = kit.choice("paper_scenario", "planner", planner, PLANNERS)
+    planner = planner_reference("paper_scenario", "planner", planner)
     return load_builtin("paper").replace(planner=planner)

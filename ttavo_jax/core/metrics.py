@@ -85,6 +85,10 @@ class RunMetrics:
         steps: () int32.
         window_overflow_steps: () int32, steps whose heading window was too small
             (always 0 when the window is sized by ``planner.window_size``; checked).
+        limit_violations: () int32, steps whose command broke a speed or tether
+            limit and was clipped by the simulator (docs/planners.md).
+        planner_error_step: () int32, the first step whose command was not finite
+            (−1: none; the run is then invalid, docs/planners.md).
     """
 
     d_bd_min: jax.Array
@@ -97,6 +101,8 @@ class RunMetrics:
     tracking_error_max: jax.Array
     steps: jax.Array
     window_overflow_steps: jax.Array
+    limit_violations: jax.Array
+    planner_error_step: jax.Array
 
     @property
     def d_bd_min_all(self) -> jax.Array:
@@ -105,8 +111,14 @@ class RunMetrics:
 
     @property
     def safe(self) -> jax.Array:
-        """() bool, d_bd,min > 0 and m_tet,min > 0 (docs/method.md §6)."""
-        return (self.d_bd_min_all > 0) & (self.m_tet_min > 0)
+        """() bool, d_bd,min > 0 and m_tet,min > 0 (docs/method.md §6), and the
+        planner's commands were finite throughout (docs/planners.md)."""
+        return (self.d_bd_min_all > 0) & (self.m_tet_min > 0) & self.valid
+
+    @property
+    def valid(self) -> jax.Array:
+        """() bool, no non-finite command (``planner_error_step`` < 0)."""
+        return self.planner_error_step < 0
 
     @classmethod
     def empty(cls, n_obstacles: int, dtype) -> RunMetrics:
@@ -123,6 +135,8 @@ class RunMetrics:
             tracking_error_max=-inf,
             steps=jnp.zeros((), jnp.int32),
             window_overflow_steps=jnp.zeros((), jnp.int32),
+            limit_violations=jnp.zeros((), jnp.int32),
+            planner_error_step=jnp.full((), -1, jnp.int32),
         )
 
     def update(
@@ -133,8 +147,20 @@ class RunMetrics:
         mode: jax.Array,
         dt: jax.Array,
         window_overflow: jax.Array | bool = False,
+        violation: jax.Array | bool = False,
+        invalid: jax.Array | bool = False,
+        k: jax.Array | int = 0,
     ) -> RunMetrics:
-        """Fold one step in (the mean is kept as a running sum until finalised)."""
+        """Fold one step in (the mean is kept as a running sum until finalised).
+
+        ``violation``: the command was clipped; ``invalid``: it was not finite at
+        step ``k``.
+        """
+        first_error = jnp.where(
+            (self.planner_error_step < 0) & jnp.asarray(invalid),
+            jnp.asarray(k, jnp.int32),
+            self.planner_error_step,
+        )
         return RunMetrics(
             d_bd_min=jnp.minimum(self.d_bd_min, m.d_bd),
             m_tet_min=jnp.minimum(self.m_tet_min, m.m_tet),
@@ -148,6 +174,9 @@ class RunMetrics:
             steps=self.steps + 1,
             window_overflow_steps=self.window_overflow_steps
             + jnp.asarray(window_overflow).astype(jnp.int32),
+            limit_violations=self.limit_violations
+            + jnp.asarray(violation).astype(jnp.int32),
+            planner_error_step=first_error,
         )
 
     def finalize(self) -> RunMetrics:

@@ -18,9 +18,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_state
-from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
-from ttavo_jax.core.vehicles import UsvState
+from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_usv
+from ttavo_jax.core.types import Command, Config, Params, PlannerMemory, Scenario
+from ttavo_jax.core.vehicles import UsvState, first_route_direction
 from ttavo_jax.planners.tta_vo.soft import Temperatures, soft_plan_step
 
 INACTIVE_CLEARANCE = 1e3  # m, stands for the +inf of inactive slots in the penalties
@@ -67,6 +67,7 @@ TERMS = ("tracking", "tether", "domain", "hull", "smoothness")
 @dataclasses.dataclass(frozen=True)
 class SoftCarry:
     usv: UsvState
+    tether_length: jax.Array  # () m, L_tet^{k−1}
     memory: PlannerMemory
     v_prev: jax.Array  # (2,) m/s, last command
     sums: jax.Array  # (5,) running sums of the TERMS
@@ -81,12 +82,14 @@ def _penalty(x: jax.Array, scale: float) -> jax.Array:
 
 
 def initial_soft_carry(params: Params, scenario: Scenario) -> SoftCarry:
-    """The scan carry at k = 0: ``loop.initial_state`` and empty sums and minima."""
+    """The scan carry at k = 0: ``loop.initial_usv`` and empty sums and minima."""
     dtype = scenario.usv_position.dtype
-    usv, memory = initial_state(params, scenario)
+    usv = initial_usv(scenario)
+    memory = PlannerMemory.initial(params, first_route_direction(scenario))
     inf = jnp.asarray(jnp.inf, dtype)
     return SoftCarry(
         usv=usv,
+        tether_length=memory.tether_length.astype(dtype),
         memory=memory,
         v_prev=jnp.zeros(2, dtype),
         sums=jnp.zeros(len(TERMS), dtype),
@@ -112,12 +115,12 @@ def objective_terms(
         k: () int32; dt: () s.
     """
     s = objective.penalty_scale
-    m, plan = step.metrics, step.plan
+    m = step.metrics
     act = step.true_obs.active
     # Inactive slots hold +inf; replace before the penalty (finite gradients).
     d_bd = jnp.where(act, m.d_bd, INACTIVE_CLEARANCE)
     hull = jnp.where(act, m.hull, INACTIVE_CLEARANCE)
-    dv = plan.velocity_cmd - v_prev
+    dv = step.velocity_cmd - v_prev
     return jnp.stack(
         [
             (m.d_xy - objective.tracking_target) ** 2,
@@ -131,14 +134,14 @@ def objective_terms(
 
 def _record(step: LoopStep) -> dict[str, jax.Array]:
     """The per-step values that ``soft_rollout(record=True)`` returns."""
-    plan, m = step.plan, step.metrics
+    diag, m = step.command.diagnostics, step.metrics
     return {
         "p_usv": step.obs.usv_position,
-        "v_cmd": plan.velocity_cmd,
-        "L_tet": plan.tether_length,
-        "p_forbidden_nom": plan.p_forbidden_nom,
-        "p_release": plan.p_release,
-        "p_emergency": plan.p_emergency,
+        "v_cmd": step.velocity_cmd,
+        "L_tet": step.tether_length,
+        "p_forbidden_nom": diag["p_forbidden_nom"],
+        "p_release": diag["p_release"],
+        "p_emergency": diag["p_emergency"],
         "d_xy": m.d_xy,
         "m_tet": m.m_tet,
         "d_bd": m.d_bd,
@@ -204,24 +207,41 @@ def soft_rollout(
     dt = scenario.dt
 
     def plan(obs, memory):
-        return soft_plan_step(config, params, temps, obs, memory, dt)
+        out, nxt = soft_plan_step(config, params, temps, obs, memory, dt)
+        diag = {
+            "p_forbidden_nom": out.p_forbidden_nom,
+            "p_release": out.p_release,
+            "p_emergency": out.p_emergency,
+            "window_overflow": out.window_overflow,
+        }
+        return Command(out.speed_cmd, out.heading_cmd, out.tether_length, diag), nxt
 
     @jax.checkpoint
     def step(carry: SoftCarry, k: jax.Array) -> tuple[SoftCarry, Any]:
         now = closed_loop_step(
-            plan, config, params, scenario, carry.usv, carry.memory, k, model
+            plan,
+            config,
+            params,
+            scenario,
+            carry.usv,
+            carry.tether_length,
+            carry.memory,
+            k,
+            model,
         )
         terms = objective_terms(objective, now, carry.v_prev, k, dt)
         m = now.metrics
+        diag = now.command.diagnostics
         carry = SoftCarry(
             usv=now.usv,
-            memory=now.memory,
-            v_prev=now.plan.velocity_cmd,
+            tether_length=now.tether_length,
+            memory=now.state,
+            v_prev=now.velocity_cmd,
             sums=carry.sums + terms,
             m_tet_min=jnp.minimum(carry.m_tet_min, m.m_tet),
             d_bd_min=jnp.minimum(carry.d_bd_min, jnp.min(m.d_bd)),
-            emergency=carry.emergency + now.plan.p_emergency,
-            overflow=carry.overflow + now.plan.window_overflow.astype(jnp.int32),
+            emergency=carry.emergency + diag["p_emergency"],
+            overflow=carry.overflow + diag["window_overflow"].astype(jnp.int32),
         )
         return carry, (_record(now) if record else None)
 

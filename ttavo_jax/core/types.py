@@ -19,7 +19,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-PLANNERS = ("tta-vo", "planar-vo", "basic-vo", "rh-search")
 HEADING_SIDES = ("starboard", "both")
 ENVELOPE_MODES = ("sampled", "exact")
 RISK_SCREENINGS = ("center", "domain")
@@ -43,8 +42,10 @@ class Config:
         depth_layers: N_z ≥ 2 depth layers over each obstacle's draft.
         boundary_samples: N_θ boundary samples per cross-section.
         heading_side: ``"starboard"`` (paper) or ``"both"`` (symmetric fan, 2N_ψ−1).
-        planner: ``"tta-vo"`` | ``"planar-vo"`` | ``"basic-vo"`` | ``"rh-search"``
-            (the receding-horizon maneuver search of ``core/rh_search.py``).
+        planner: the planner's reference: a built-in name (``"tta-vo"``,
+            ``"planar-vo"``, ``"basic-vo"``, ``"rh-search"``), an entry point of the
+            ``ttavo_jax.planners`` group, ``"package.module:object"`` or
+            ``"path/to/file.py:object"`` (``planners.registry``, docs/planners.md).
         envelope_mode: ``"sampled"`` (paper: max over the N_θ samples) or ``"exact"``
             (true maximum over each boundary ellipse; never smaller).
         vo_newton_iterations, vo_bisections: steps of the point–ellipse distance at
@@ -78,8 +79,11 @@ class Config:
     window_headings: int | None = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.planner, str) or not self.planner:
+            raise ValueError(
+                f"planner must be a non-empty string, got {self.planner!r}"
+            )
         choices = {
-            "planner": PLANNERS,
             "heading_side": HEADING_SIDES,
             "envelope_mode": ENVELOPE_MODES,
             "risk_screening": RISK_SCREENINGS,
@@ -154,22 +158,31 @@ class Params:
     heading_step_max: jax.Array = 0.1  # Δψ_max, rad
     hull_radius: jax.Array = 1.5  # r_hull, m (metrics only)
     weight_speed: jax.Array = 0.0  # w3 (extension; paper: 0)
-    # rh-search only (core/rh_search.py, docs/rh_search.md); unused by the VO planners.
+    # rh-search only (planners/rh_search, docs/rh_search.md); unused by the VO planners.
     replan_period: jax.Array = 1.0  # s, time between maneuver searches
     rh_horizon: jax.Array = 90.0  # s, prediction horizon (60 coarse steps)
     rh_margin_cap: jax.Array = 5.0  # m, predicted margins above this tie
     rh_tracking_gain: jax.Array = 0.5  # 1/s, target-tracking gain
     rh_switch_cost: jax.Array = 1.0  # m, cost of leaving the current maneuver
+    # A plug-in planner's own parameters, by name (docs/planners.md); {} for the
+    # built-ins, whose parameters are the fields above.
+    planner: dict = dataclasses.field(default_factory=dict)
 
     @classmethod
-    def create(cls, dtype: Any = None, **values: Any) -> Params:
-        """Paper defaults (docs/method.md §4) overridden by ``values``, of ``dtype``."""
+    def create(
+        cls, dtype: Any = None, planner: dict | None = None, **values: Any
+    ) -> Params:
+        """Paper defaults (docs/method.md §4) overridden by ``values``, of ``dtype``.
+
+        ``planner``: a plug-in planner's own parameter values, by name.
+        """
         unknown = set(values) - set(PARAM_KEYS)
         if unknown:
             raise KeyError(f"unknown parameter(s): {sorted(unknown)}")
         dtype = dtype or jnp.result_type(float)
         merged = {k: values.get(k, getattr(cls, k)) for k in PARAM_KEYS}
-        return cls(**{k: jnp.asarray(v, dtype) for k, v in merged.items()})
+        own = {k: jnp.asarray(v, dtype) for k, v in (planner or {}).items()}
+        return cls(**{k: jnp.asarray(v, dtype) for k, v in merged.items()}, planner=own)
 
     def to_dict(self) -> dict[str, float]:
         """Scalar parameters as Python floats, keyed as in docs/method.md §4."""
@@ -179,7 +192,7 @@ class Params:
         return dataclasses.replace(self, **changes)
 
 
-PARAM_KEYS = tuple(f.name for f in dataclasses.fields(Params))
+PARAM_KEYS = tuple(f.name for f in dataclasses.fields(Params) if f.name != "planner")
 # The rh-search planner's own parameters (the VO planners never read them).
 RH_PARAM_KEYS = (
     "replan_period",
@@ -225,6 +238,11 @@ class Observation:
         route_direction: (2,) unit vector of the HROV's current route segment (LOS
             heading when d_xy = 0).
         obstacles: the obstacle slots.
+        tether_length: () m, the winch's tether length L_tet^{t−Δt} (the simulator
+            fills it; ``None`` where a test builds an observation by hand).
+        route: (R, 2) m, the HROV's planned waypoints (the pair's mission plan),
+            padded by repeating the last one.
+        route_count: () int32, the number of real waypoints.
     """
 
     usv_position: jax.Array
@@ -233,6 +251,36 @@ class Observation:
     hrov_velocity: jax.Array
     route_direction: jax.Array
     obstacles: Obstacles
+    tether_length: Any = None
+    route: Any = None
+    route_count: Any = None
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """What a planner asks of the USV and the winch for one step (docs/planners.md).
+
+    The simulator checks and enforces it (``core.loop.enforce``): speeds outside
+    [0, u_max] and lengths outside the tether limits and rates are clipped and
+    counted; a non-finite command stops the USV and marks the run invalid.
+
+    Attributes:
+        speed: () m/s, water-relative speed.
+        heading: () rad, from +x counter-clockwise.
+        tether_length: () m, L_tet^t.
+        diagnostics: optional pytree (a dict of arrays) recorded in the trajectory
+            file. Keys the simulator reads when present (docs/planners.md):
+            ``mode`` (() int32: 0 nominal, 1 evasive, 2 emergency), ``release``
+            (() bool), ``velocity_nom`` ((2,) m/s), ``in_risk`` ((N,) bool),
+            ``r_disc`` ((N,) m), ``pre_empty`` (() bool), ``window_overflow``
+            (() bool).
+    """
+
+    speed: jax.Array
+    heading: jax.Array
+    tether_length: jax.Array
+    diagnostics: Any = None
 
 
 @jax.tree_util.register_dataclass

@@ -2,28 +2,29 @@
 
 Each step k (t_k = kΔt): the planner sees the state at t_k, then the USV, the HROV and
 the obstacles move by Δt; the step is ``loop.closed_loop_step``, shared with the soft
-rollout, with the hard planner of :func:`batch_planner` passed in.
-
-The hard planner's batch engine (the prelude for every scenario, the candidate grid
-only where v_nom is forbidden, compacted over (scenario, obstacle) pairs) is
-``sim/batch_planner.py``; the per-scenario kernels stay vmapped, one scenario each.
+rollout. The planner is the one ``config.planner`` names (``planners.registry``): its
+``batch_step`` over the batch when it has one (TTA-VO's compacting engine,
+``planners/tta_vo/batch.py``), else its ``step`` vmapped. The simulator measures the
+metrics on the true state and enforces the limits (docs/planners.md).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from ttavo_jax.core.geometry import unit
-from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_state
+from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_usv, observe
 from ttavo_jax.core.metrics import RunMetrics
-from ttavo_jax.core.types import Config, Params, PlannerMemory, Scenario
+from ttavo_jax.core.types import MODE_NOMINAL, Config, Params, Scenario
 from ttavo_jax.core.vehicles import UsvState
-from ttavo_jax.planners.rh_search.search import RhMemory, rh_batch_planner
-from ttavo_jax.planners.tta_vo.batch import batch_planner
+from ttavo_jax.planners.api import Planner
+from ttavo_jax.planners.check import check_planner
+from ttavo_jax.planners.registry import for_config
 from ttavo_jax.planners.tta_vo.planner import window_size
 
 
@@ -62,31 +63,57 @@ class Trajectory:
     d_xy: jax.Array  # (K,) m
     in_risk: jax.Array  # (K, N) bool
     pre_empty: jax.Array  # (K,) bool, V_pre empty (False where v_nom was safe)
+    limit_violation: jax.Array  # (K,) bool, the command broke a limit (clipped)
+    command_finite: jax.Array  # (K,) bool, the planner's command was finite
+    diagnostics: dict  # the planner's other diagnostics, (K, …) each
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Carry:
     usv: UsvState
-    memory: PlannerMemory
+    tether_length: jax.Array  # () m, L_tet^{k−1}, the simulator's own
+    state: Any  # the planner's state
     metrics: RunMetrics
 
 
-def initial_carry(params: Params, scenario: Scenario, rh_search: bool = False) -> Carry:
-    """USV at rest heading along the route (``loop.initial_state``), empty metrics.
-
-    ``rh_search`` (static): the planner memory is ``rh_search.RhMemory``.
-    """
-    usv, memory = initial_state(params, scenario)
-    if rh_search:
-        memory = RhMemory.initial(params, -memory.separation_dir)
+def initial_carry(planner: Planner, params: Params, scenario: Scenario) -> Carry:
+    """USV at rest heading along the route, L = L0, ``planner.init``, empty metrics."""
+    usv = initial_usv(scenario)
+    length = jnp.asarray(params.tether_length_nominal, scenario.usv_position.dtype)
+    obs, _ = observe(scenario, usv, jnp.zeros_like(scenario.dt), jnp.int32(0), length)
     n = scenario.obstacles.length.shape[0]
-    return Carry(usv, memory, RunMetrics.empty(n, scenario.usv_position.dtype))
+    empty = RunMetrics.empty(n, scenario.usv_position.dtype)
+    return Carry(usv, length, planner.init(params, obs), empty)
 
 
-def _record(step: LoopStep) -> Trajectory:
+STANDARD = ("mode", "release", "velocity_nom", "in_risk", "r_disc", "pre_empty")
+
+
+def standard_diagnostics(step: LoopStep) -> dict[str, jax.Array]:
+    """The standard diagnostics of one batched step, with the defaults of
+    docs/planners.md for a planner that does not report them."""
+    diag = step.command.diagnostics
+    diag = diag if isinstance(diag, dict) else {}
+    length, prev = step.enforced.tether_length, step.obs.tether_length
+    defaults = {
+        "mode": lambda: jnp.full(length.shape, MODE_NOMINAL, jnp.int32),
+        "release": lambda: length > prev,
+        "velocity_nom": lambda: jnp.zeros_like(step.velocity_cmd),
+        "in_risk": lambda: jnp.zeros_like(step.r_tether, bool),
+        "r_disc": lambda: step.r_tether,
+        "pre_empty": lambda: jnp.zeros(length.shape, bool),
+        "window_overflow": lambda: jnp.zeros(length.shape, bool),
+    }
+    return {k: (diag[k] if k in diag else make()) for k, make in defaults.items()}
+
+
+def _record(step: LoopStep, diag: dict[str, jax.Array]) -> Trajectory:
     """The :class:`Trajectory` row of one batched closed-loop step (B, …)."""
-    obs, true_obs, plan, m = step.obs, step.true_obs, step.plan, step.metrics
+    obs, true_obs, m = step.obs, step.true_obs, step.metrics
+    extra = step.command.diagnostics
+    extra = extra if isinstance(extra, dict) else {}
+    other = {k: v for k, v in extra.items() if k not in diag}
     return Trajectory(
         t=step.t,
         p_usv=obs.usv_position,
@@ -99,21 +126,34 @@ def _record(step: LoopStep) -> Trajectory:
         p_obs_seen=obs.obstacles.position,
         v_obs_seen=obs.obstacles.velocity,
         psi_obs=true_obs.heading,
-        v_nom=plan.pre.v_nom,
-        v_cmd=plan.velocity_cmd,
-        psi_cmd=plan.heading_cmd,
-        mode=plan.mode,
-        release=plan.pre.release,
-        L_tet=plan.tether_length,
-        r_disc=plan.r_disc,
+        v_nom=diag["velocity_nom"],
+        v_cmd=step.velocity_cmd,
+        psi_cmd=step.enforced.heading,
+        mode=diag["mode"],
+        release=diag["release"],
+        L_tet=step.enforced.tether_length,
+        r_disc=diag["r_disc"],
         r_tether=step.r_tether,
         d_bd=m.d_bd,
         hull=m.hull,
         m_tet=m.m_tet,
         d_xy=m.d_xy,
-        in_risk=plan.pre.in_risk,
-        pre_empty=plan.pre_empty,
+        in_risk=diag["in_risk"],
+        pre_empty=diag["pre_empty"],
+        limit_violation=step.enforced.violation,
+        command_finite=step.enforced.finite,
+        diagnostics=other,
     )
+
+
+def batch_plan_fn(planner: Planner, params: Params, dt: jax.Array, capacity: int):
+    """``plan_fn(obs, state)`` over a batch: ``batch_step``, else ``step`` vmapped."""
+    if planner.batch_step is not None:
+        return lambda obs, state: planner.batch_step(
+            params, obs, state, dt, capacity=capacity
+        )
+    step = jax.vmap(planner.step)
+    return lambda obs, state: step(params, obs, state, dt)
 
 
 @functools.partial(
@@ -129,29 +169,40 @@ def _rollout_batch(
     capacity: int,
 ):
     dt = scenario.dt  # (B,)
-    rh = config.planner == "rh-search"
-    if rh:
-        plan = rh_batch_planner(config, params, dt)
-    else:
-        plan = batch_planner(config, params, dt, capacity)
+    planner = for_config(config)
+    plan = batch_plan_fn(planner, params, dt, capacity)
 
     def step(carry: Carry, k: jax.Array):
         now = closed_loop_step(
-            plan, config, params, scenario, carry.usv, carry.memory, k, model, True
+            plan,
+            config,
+            params,
+            scenario,
+            carry.usv,
+            carry.tether_length,
+            carry.state,
+            k,
+            model,
+            True,
         )
-        p = now.plan
+        diag = standard_diagnostics(now)
+        done = now.enforced
         metrics = jax.vmap(RunMetrics.update)(
             carry.metrics,
             now.metrics,
-            p.tether_length,
-            p.pre.release,
-            p.mode,
+            done.tether_length,
+            diag["release"],
+            diag["mode"],
             dt,
-            p.window_overflow,
+            diag["window_overflow"],
+            done.violation,
+            ~done.finite,
+            jnp.broadcast_to(k, dt.shape),
         )
-        return Carry(now.usv, now.memory, metrics), (_record(now) if record else None)
+        carry = Carry(now.usv, done.tether_length, now.state, metrics)
+        return carry, (_record(now, diag) if record else None)
 
-    carry0 = jax.vmap(functools.partial(initial_carry, rh_search=rh))(params, scenario)
+    carry0 = jax.vmap(functools.partial(initial_carry, planner))(params, scenario)
     carry, traj = jax.lax.scan(step, carry0, jnp.arange(n_steps))
     if record:
         traj = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj)
@@ -189,17 +240,60 @@ def rollout_batch(
         scenario: traced scenarios with a leading batch axis B.
         n_steps: static number of steps K (duration/dt).
         model: static USV model, ``"kinematic"`` | ``"first-order"``.
+            The planner is the one ``config.planner`` names (``planners.registry``).
         record: static; also return the per-step :class:`Trajectory` (B, K, …).
         capacity: static compaction slots per round (default: B).
 
     Returns:
         (trajectory or None, per-run :class:`RunMetrics` with leading axis B).
+
+    Raises:
+        PlannerError: the planner cannot be loaded or breaks the interface.
     """
     batch = scenario.dt.shape[0]
     capacity = batch if capacity is None else max(1, min(int(capacity), batch))
+    verify(config, params, scenario)
     return _rollout_batch(
         windowed(config, params), params, scenario, n_steps, model, record, capacity
     )
+
+
+def verify(config: Config, params: Params, scenario: Scenario) -> None:
+    """Check the planner ``config`` names against the interface before it runs.
+
+    ``params`` and ``scenario`` have a leading batch axis; the check traces one
+    scenario abstractly (``planners.check``), once per planner and input shapes.
+
+    Raises:
+        PlannerError: the planner cannot be loaded or breaks the interface.
+    """
+    one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), params)
+    sc = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), scenario)
+    _verify_once(config, _signature(one), _signature(sc), one, sc)
+
+
+def _signature(tree) -> tuple:
+    leaves, treedef = jax.tree.flatten(tree)
+    return (treedef, tuple((x.shape, str(x.dtype)) for x in leaves))
+
+
+_VERIFIED: set = set()
+
+
+def _verify_once(config, sig_p, sig_s, params, scenario) -> None:
+    key = (for_config(config), config.planner, sig_p, sig_s)
+    if key in _VERIFIED:
+        return
+
+    def first_obs(params, scenario):
+        usv = initial_usv(scenario)
+        length = jnp.asarray(params.tether_length_nominal, usv.position.dtype)
+        zero = jnp.zeros_like(scenario.dt)
+        return observe(scenario, usv, zero, jnp.int32(0), length)[0]
+
+    obs = jax.eval_shape(first_obs, params, scenario)
+    check_planner(key[0], config.planner, params, obs, scenario.dt)
+    _VERIFIED.add(key)
 
 
 def rollout(

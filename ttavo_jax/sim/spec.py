@@ -50,9 +50,11 @@ class ScenarioSpec:
         route: m, HROV waypoints [x, y]; the first is the start.
         hrov_speed: m/s, along the route, then the HROV stops.
         obstacles: the ``[[obstacle]]`` tables.
-        planner: ``tta-vo`` | ``planar-vo`` | ``basic-vo``.
+        planner: the planner's reference (``planners.registry``, docs/planners.md).
         model: USV model, ``kinematic`` | ``first-order``.
         params: the ``[params]`` overrides (docs/method.md §4 keys, static included).
+        planner_params: the ``[planner_params]``: a plug-in planner's own parameters
+            (validated against its declarations; defaults filled by ``sim.build``).
         current: m/s, constant current on the USV.
         surge_time_constant, heading_time_constant, yaw_rate_max: first-order model
             (s, s, rad/s).
@@ -70,6 +72,7 @@ class ScenarioSpec:
     planner: str = "tta-vo"
     model: str = "kinematic"
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    planner_params: Mapping[str, float] = dataclasses.field(default_factory=dict)
     current: tuple[float, float] = (0.0, 0.0)
     surge_time_constant: float = USV_MODEL_DEFAULTS["surge_time_constant"]
     heading_time_constant: float = USV_MODEL_DEFAULTS["heading_time_constant"]
