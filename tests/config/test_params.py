@@ -82,7 +82,7 @@ def test_check_param_messages_name_file_and_key():
 
 def test_command_line_choices_are_checked():
     spec = parse_scenario(mutate())
-    with pytest.raises(ConfigError, match=r"^command line: --planner: must be one of"):
+    with pytest.raises(ConfigError, match=r"^command line: --planner: unknown planner"):
         apply_overrides(spec, "s.toml", [], planner="vo")
     with pytest.raises(ConfigError, match=r"^command line: --model: must be one of"):
         apply_overrides(spec, "s.toml", [], model="boat")

@@ -196,7 +196,7 @@ def test_builtin_scenarios_list_only_scenarios():
 
 def test_paper_scenario_planner_is_checked():
     assert paper_scenario("basic-vo").planner == "basic-vo"
-    with pytest.raises(ConfigError, match=r"^paper_scenario: planner: must be one of"):
+    with pytest.raises(ConfigError, match=r"^paper_scenario: planner: unknown planner"):
         paper_scenario("vo")
 
 

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from ttavo_jax.config.kit import ConfigError
 
 EXIT_OK, EXIT_USAGE, EXIT_INTERRUPTED = 0, 2, 130
-COMMANDS = ("simulate", "paper", "sweep", "tune", "bench", "avoid")
+COMMANDS = ("simulate", "paper", "sweep", "tune", "bench", "avoid", "planners")
 DESCRIPTION = (
     "TTA-VO tether-aware collision avoidance for USV-HROV systems "
     "(JAX batch evaluator)."

@@ -18,7 +18,8 @@ from typing import Any
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.params import check_param, check_params, load_params_file
-from ttavo_jax.config.planner_ref import planner_reference
+from ttavo_jax.config.planner_ref import planner_param, planner_reference
+from ttavo_jax.planners.registry import load as load_planner
 from ttavo_jax.core.types import (
     MODELS,
     PARAM_KEYS,
@@ -49,11 +50,14 @@ class Point:
         label: name in tables and figures (unique within a sweep).
         settings: (key, value) for ``planner``, ``model`` and every static §4 key.
         traced: (key, value) for every traced §4 key (:data:`PARAM_KEYS`).
+        planner_params: (key, value) for the plug-in planner's own parameters that
+            the sweep sets (the rest take the planner's defaults).
     """
 
     label: str
     settings: tuple[tuple[str, Any], ...]
     traced: tuple[tuple[str, float], ...]
+    planner_params: tuple[tuple[str, float], ...] = ()
 
     @property
     def setting(self) -> dict[str, Any]:
@@ -77,7 +81,9 @@ class Point:
         return self.config(), self.model
 
     def params(self, dtype: Any) -> Params:
-        return Params.create(dtype, **self.values)
+        own = {**load_planner(self.setting["planner"]).defaults()}
+        own.update(self.planner_params)
+        return Params.create(dtype, own, **self.values)
 
     def file_params(self) -> dict[str, Any]:
         """The scenario file's ``[params]``: every key that differs from §4."""
@@ -97,7 +103,7 @@ def setting_value(ctx: str, key: str, name: str, value: Any) -> Any:
     if name == "model":
         return kit.choice(ctx, key, value, MODELS)
     if name not in PARAM_KEYS and name not in STATIC_KEYS:
-        raise ConfigError(ctx, key, "unknown key (not a docs/method.md §4 parameter)")
+        return value  # a plug-in planner's own parameter: checked per point
     try:
         return check_param(ctx, name, value, prefix="")
     except ConfigError as err:
@@ -113,7 +119,8 @@ def base_point(ctx: str, data: Mapping[str, Any], model: str, params_file):
         **PARAM_DEFAULTS,
     }
     sources: dict[str, str] = {"": ctx}
-    params = kit.table(ctx, "params", data.get("params", {}))
+    params = dict(kit.table(ctx, "params", data.get("params", {})))
+    params |= kit.table(ctx, "planner_params", data.get("planner_params", {}))
     for key, value in params.items():
         base[key] = setting_value(ctx, f"params.{key}", key, value)
         sources[key] = ctx
@@ -189,13 +196,37 @@ def grid_points(ctx, data, base, sources, generator: EncounterSpec) -> list[Poin
                 _point_label(label, resolved, base, axes, len(combos)),
                 tuple((k, resolved[k]) for k in SETTING_KEYS),
                 tuple((k, float(resolved[k])) for k in PARAM_KEYS),
+                _planner_params(ctx, prefix, resolved, grid_keys),
             )
             if point in points:  # the same point, the same label: run once
                 continue
             _check_unique(ctx, prefix, label, point, points, where)
             points.append(point)
             where.append(prefix.rstrip("."))
+    _check_base_keys(ctx, base, points)
     return points
+
+
+def _check_base_keys(ctx, base, points: list[Point]) -> None:
+    """Every plug-in key of the base point is declared by some point's planner."""
+    used = {k for p in points for k, _ in p.planner_params}
+    for key in sorted(set(base) - set(SETTING_KEYS) - set(PARAM_KEYS) - used):
+        planner = load_planner(points[0].setting["planner"]) if points else None
+        planner_param(ctx, f"params.{key}", planner, key, base[key])
+
+
+def _planner_params(ctx, prefix, resolved, grid_keys) -> tuple:
+    """A point's plug-in parameters: the keys its planner declares; a grid key the
+    planner does not declare is an error, a base key it does not declare is left."""
+    planner = load_planner(resolved["planner"])
+    declared = {p.name for p in planner.params}
+    own = []
+    for key in sorted(set(resolved) - set(SETTING_KEYS) - set(PARAM_KEYS)):
+        if key not in declared and key not in grid_keys:
+            continue
+        where = prefix + key if key in grid_keys else f"params.{key}"
+        own.append((key, planner_param(ctx, where, planner, key, resolved[key])))
+    return tuple(own)
 
 
 def _check_unique(ctx, prefix, label, point: Point, points, where) -> None:
@@ -248,9 +279,10 @@ def format_value(value: Any) -> str:
 def _auto_label(settings: Mapping[str, Any], base: Mapping[str, Any]) -> str:
     """``planner`` plus what differs from the sweep's base point."""
     parts = [str(settings["planner"])]
-    for key in SETTING_KEYS[1:] + PARAM_KEYS:
+    extra = tuple(sorted(set(settings) - set(SETTING_KEYS) - set(PARAM_KEYS)))
+    for key in SETTING_KEYS[1:] + PARAM_KEYS + extra:
         value = settings[key]
-        if value != base[key]:
+        if value != base.get(key):
             parts.append(
                 EXTENSION_NAMES.get((key, value), f"{key}={format_value(value)}")
             )

@@ -17,7 +17,8 @@ from typing import Any
 
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.planner_ref import planner_reference
+from ttavo_jax.config.planner_ref import planner_param, planner_reference
+from ttavo_jax.planners.registry import load as load_planner
 from ttavo_jax.core.types import (
     EMERGENCIES,
     HEADING_SIDES,
@@ -64,12 +65,24 @@ STATIC_INT_RANGE = {
     "depth_layers": (2, 100_000),
     "boundary_samples": (1, 100_000),
 }
+ALL_KEYS = ("planner", "model", "recovery_guard")  # with the tables below
+
 STATIC_CHOICES = {
     "heading_side": HEADING_SIDES,
     "risk_screening": RISK_SCREENINGS,
     "emergency": EMERGENCIES,
     "tether_constraint": TETHER_CONSTRAINTS,
 }
+
+
+def is_param_key(name: str) -> bool:
+    """``name`` is a docs/method.md §4 key, ``planner`` or ``model``."""
+    return (
+        name in ALL_KEYS
+        or name in PARAM_LOWER
+        or name in STATIC_INT_RANGE
+        or name in STATIC_CHOICES
+    )
 
 
 def check_param(ctx: str, name: str, value: Any, prefix: str = "params.") -> Any:
@@ -151,19 +164,28 @@ def check_params(
 
 
 def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
-    """The ``[params]`` table of a parameter file (validated key by key).
+    """The ``[params]`` and ``[planner_params]`` tables of a parameter file.
 
-    The file may hold other tables (e.g. a tuning run's metadata); they are ignored
-    as long as ``[params]`` is present.
+    ``[params]`` is validated key by key; ``[planner_params]`` (a plug-in planner's
+    own parameters) is checked against the planner where it is applied. The file may
+    hold other tables (e.g. a tuning run's metadata); they are ignored.
 
     Raises:
-        ConfigError: unreadable file, no ``[params]`` table, or a bad parameter.
+        ConfigError: unreadable file, neither table, or a bad parameter.
     """
     data = kit.read_toml(path)
-    if "params" not in data:
+    if "params" not in data and "planner_params" not in data:
         raise ConfigError(path, "params", "missing [params] table")
-    table = kit.table(str(path), "params", data["params"])
-    return {k: check_param(str(path), k, v) for k, v in table.items()}
+    table = kit.table(str(path), "params", data.get("params", {}))
+    out = {k: check_param(str(path), k, v) for k, v in table.items()}
+    own = kit.table(str(path), "planner_params", data.get("planner_params", {}))
+    for name, value in own.items():
+        if is_param_key(name):
+            raise ConfigError(
+                path, f"planner_params.{name}", "a §4 parameter: put it in [params]"
+            )
+        out[name] = value
+    return out
 
 
 def parse_assignment(text: str, ctx: str = "--set") -> tuple[str, Any]:
@@ -207,8 +229,15 @@ def apply_overrides(
     """
     params = dict(spec.params)
     sources = {k: scenario_file for k in params}
+    own = {
+        k: (scenario_file, f"planner_params.{k}", v)
+        for k, v in spec.planner_params.items()
+    }
     for source, values in overrides:
         for name, value in values.items():
+            if not is_param_key(name):  # a plug-in's own parameter (checked below)
+                own[name] = (source, name, value)
+                continue
             if name == "planner":
                 spec = spec.replace(planner=planner_reference(source, name, value))
                 continue
@@ -223,6 +252,12 @@ def apply_overrides(
         )
     if model is not None:
         spec = spec.replace(model=kit.choice("command line", "--model", model, MODELS))
+    chosen = load_planner(spec.planner)
+    spec = spec.replace(
+        planner_params={
+            k: planner_param(src, key, chosen, k, v) for k, (src, key, v) in own.items()
+        }
+    )
     resolved = {**PARAM_DEFAULTS, **STATIC_DEFAULTS, **params}
     src = {"": scenario_file, **sources}
     check_params(

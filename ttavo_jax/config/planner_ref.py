@@ -54,7 +54,8 @@ def planner_param(ctx: str, key: str, planner: Planner, name: str, value: Any) -
         raise ConfigError(
             ctx,
             key,
-            f"planner {planner.name!r} has no parameter {name!r} (declared: {declared})",
+            f"unknown parameter: not a docs/method.md §4 parameter, nor one of "
+            f"planner {planner.name!r}'s (declared: {declared})",
         )
     spec = specs[name]
     x = kit.number(ctx, key, value)

@@ -21,6 +21,7 @@ from ttavo_jax.core.types import (
     Params,
     Scenario,
 )
+from ttavo_jax.planners.registry import load as load_planner
 from ttavo_jax.sim.spec import DEFAULT_MAX_OBSTACLES, ScenarioSpec
 
 
@@ -93,7 +94,8 @@ def build(
     config = (base_config or Config()).replace(
         planner=spec.planner, **{k: resolved[k] for k in STATIC_KEYS}
     )
-    params = Params.create(dtype, **{k: resolved[k] for k in PARAM_KEYS})
+    own = {**load_planner(spec.planner).defaults(), **spec.planner_params}
+    params = Params.create(dtype, own, **{k: resolved[k] for k in PARAM_KEYS})
 
     obstacles = padded_obstacles(spec, max_obstacles, dtype)
     route = _pad([list(w) for w in spec.route], slots, list(spec.route[-1]))
