@@ -8,6 +8,7 @@ setting). For float32 results that do not depend on the batch size, call
 from importlib import metadata as _metadata
 
 from ttavo_jax.core.types import (
+    Command,
     Config,
     Observation,
     Obstacles,
@@ -16,6 +17,10 @@ from ttavo_jax.core.types import (
     PlanOutput,
     Scenario,
 )
+from ttavo_jax.library import load_scenario, simulate
+from ttavo_jax.planners.api import ParamSpec, Planner
+from ttavo_jax.planners.host import host_planner
+from ttavo_jax.planners.registry import PlannerError
 from ttavo_jax.planners.tta_vo.planner import plan_step
 from ttavo_jax.runtime import deterministic_cpu, provenance
 from ttavo_jax.sim.rollout import rollout, rollout_batch
@@ -26,7 +31,11 @@ except _metadata.PackageNotFoundError:  # running from a source tree, not instal
     __version__ = "0.1.0"
 
 __all__ = [
+    "Command",
     "Config",
+    "ParamSpec",
+    "Planner",
+    "PlannerError",
     "Observation",
     "Obstacles",
     "Params",
@@ -35,8 +44,11 @@ __all__ = [
     "Scenario",
     "__version__",
     "deterministic_cpu",
+    "host_planner",
+    "load_scenario",
     "plan_step",
     "provenance",
     "rollout",
     "rollout_batch",
+    "simulate",
 ]

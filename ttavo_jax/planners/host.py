@@ -1,0 +1,132 @@
+"""Non-JAX planners: a NumPy/Python step function behind ``jax.pure_callback``.
+
+:func:`host_planner` turns a function written for NumPy arrays with a leading batch
+axis B into a :class:`~ttavo_jax.planners.api.Planner` (docs/planners.md, "Planners
+that are not JAX"). The simulator calls its ``batch_step`` once per step for the
+whole batch, so the host function sees every scenario of the batch at once. An
+exception in the host function, or a result of the wrong shape, makes that step's
+commands NaN: the simulator marks those runs invalid (``planner_error``) and goes on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ttavo_jax.core.types import Command, Observation, Params
+from ttavo_jax.planners.api import ParamSpec, Planner
+
+# host_step(params, obs, state, dt) -> (speed, heading, tether_length, state), NumPy,
+# leading axis B on every array; params: dict of (B,) arrays (§4 keys and the
+# planner's own), obs: Observation of NumPy arrays, state: dict of (B, …) arrays.
+HostStep = Callable[..., tuple[Any, Any, Any, Mapping[str, np.ndarray]]]
+
+
+def _param_dict(params: Params) -> dict[str, jax.Array]:
+    out = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+    own = out.pop("planner")
+    return {**out, **own}
+
+
+def _call(host_step, name, state_shapes, params, obs, state, dt):
+    """The host side: run ``host_step`` on NumPy arrays; NaN commands on failure."""
+    batch = np.shape(dt)[0]
+    dtype = np.asarray(dt).dtype
+    try:
+        speed, heading, length, new_state = host_step(params, obs, state, dt)
+        out = [
+            np.broadcast_to(np.asarray(x, dtype), (batch,))
+            for x in (speed, heading, length)
+        ]
+        new_state = {
+            k: np.asarray(new_state[k], np.dtype(dt_)).reshape((batch, *shape))
+            for k, (shape, dt_) in state_shapes.items()
+        }
+    except Exception as err:  # a plug-in's failure: invalid runs, not a crash
+        print(f"warning: planner {name}: {type(err).__name__}: {err}", file=sys.stderr)
+        out = [np.full((batch,), np.nan, dtype) for _ in range(3)]
+        new_state = {k: np.asarray(v) for k, v in state.items()}
+    return (*out, new_state)
+
+
+def host_planner(
+    name: str,
+    step: HostStep,
+    state: Mapping[str, tuple[tuple[int, ...], Any]] | None = None,
+    init: Callable[[dict, Observation], Mapping[str, np.ndarray]] | None = None,
+    params: tuple[ParamSpec, ...] = (),
+    description: str = "",
+) -> Planner:
+    """A planner whose step runs on the host in NumPy (module docstring).
+
+    Args:
+        name: shown in reports.
+        step: ``step(params, obs, state, dt) -> (speed (B,) m/s, heading (B,) rad,
+            tether_length (B,) m, state)`` on NumPy arrays with a leading batch axis.
+        state: the per-scenario state: name → (shape, dtype) (default: none).
+        init: ``init(params, obs) -> state`` on NumPy arrays (batch axis B); default:
+            zeros of ``state``'s shapes.
+        params: the planner's own parameters.
+        description: one line for ``ttavo planners``.
+    """
+    shapes = {k: (tuple(s), np.dtype(d)) for k, (s, d) in (state or {}).items()}
+
+    def zeros(params, obs):
+        batch = np.shape(obs.usv_position)[0]
+        return {k: np.zeros((batch, *s), d) for k, (s, d) in shapes.items()}
+
+    host_init = init or zeros
+
+    def specs(batch, tree):
+        return {k: jax.ShapeDtypeStruct((batch, *s), d) for k, (s, d) in tree.items()}
+
+    def batch_init(p, obs):
+        batch = obs.usv_position.shape[0]
+
+        def call(p, obs):
+            raw = host_init(p, obs)
+            return {
+                k: np.asarray(raw[k], d).reshape((batch, *s))
+                for k, (s, d) in shapes.items()
+            }
+
+        return jax.pure_callback(
+            call, specs(batch, shapes), _param_dict(p), obs, vmap_method="sequential"
+        )
+
+    def batch_step(p, obs, st, dt, capacity=None):
+        del capacity
+        batch = dt.shape[0]
+        f = jax.ShapeDtypeStruct((batch,), dt.dtype)
+        result = (f, f, f, specs(batch, shapes))
+        call = functools.partial(_call, step, name, shapes)
+        speed, heading, length, new = jax.pure_callback(
+            call, result, _param_dict(p), obs, st, dt, vmap_method="sequential"
+        )
+        return Command(speed, heading, length), new
+
+    one = functools.partial(jax.tree.map, lambda x: jnp.asarray(x)[None])
+    first = functools.partial(jax.tree.map, lambda x: x[0])
+
+    def init_one(p, obs):
+        return first(batch_init(one(p), one(obs)))
+
+    def step_one(p, obs, st, dt):
+        cmd, new = batch_step(one(p), one(obs), one(st), jnp.asarray(dt)[None])
+        return first(cmd), first(new)
+
+    return Planner(
+        name=name,
+        init=init_one,
+        step=step_one,
+        params=params,
+        batch_step=batch_step,
+        description=description,
+    )
