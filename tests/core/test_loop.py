@@ -1,14 +1,14 @@
-"""The closed-loop step skeleton (core.loop), shared by the hard and the soft rollout.
+"""The closed-loop step skeleton (core.loop), shared by every planner.
 
 * Batched (the planner sees the whole batch, as the hard engine's compaction needs)
   equals the per-scenario step mapped over the batch, bit for bit.
 * What it does, written out: t = kΔt, the observation is the USV state and the true
   obstacles at t plus the step's noise (the same draw for the same k), the metrics use
-  the tether-aware radius for every variant, the USV moves by ``usv_step`` of the
-  plan's command.
+  the tether-aware radius from the simulator's own tether length for every planner,
+  the USV moves by ``usv_step`` of the enforced command.
 
-The soft planner step is the plan here (its plan has every field the skeleton reads);
-the hard one is exercised through ``sim.rollout`` (tests/sim).
+The plan here is the soft planner step wrapped as a Command; the hard planners are
+exercised through ``sim.rollout`` (tests/sim) and the contract suite (tests/planners).
 """
 
 from __future__ import annotations
@@ -23,8 +23,16 @@ import pytest
 
 from ttavo_jax.config.scenario import paper_scenario
 from ttavo_jax.core.envelope import tether_radius
-from ttavo_jax.core.loop import closed_loop_step, initial_state, observe
-from ttavo_jax.core.vehicles import usv_step
+from ttavo_jax.core.loop import (
+    closed_loop_step,
+    enforce,
+    initial_usv,
+    observe,
+    tether_limits,
+    truth,
+)
+from ttavo_jax.core.types import Command, PlannerMemory
+from ttavo_jax.core.vehicles import first_route_direction, usv_step
 from ttavo_jax.planners.tta_vo.planner import window_size
 from ttavo_jax.planners.tta_vo.soft import Temperatures, soft_plan_step
 from ttavo_jax.sim.build import build
@@ -55,37 +63,57 @@ def batch():
         yield config, params, scenario
 
 
+def _as_command(plan):
+    return Command(plan.speed_cmd, plan.heading_cmd, plan.tether_length, None)
+
+
 def _steps(config, params, scenario):
     """(per-scenario step vmapped, batched step) at step K, from the initial state."""
     temps = Temperatures.create(jnp.float64)
-    usv, memory = jax.vmap(initial_state)(params, scenario)
+    usv = jax.vmap(initial_usv)(scenario)
+    memory = jax.vmap(PlannerMemory.initial)(
+        params, jax.vmap(first_route_direction)(scenario)
+    )
+    # A tether longer than L0, so that the metrics' radius is not the planner's.
+    tether = params.tether_length_nominal + 3.0
     k = jnp.asarray(K, jnp.int32)
 
-    def one(p, s, u, m):
+    def one(p, s, u, length, m):
         def plan(obs, mem):
-            return soft_plan_step(config, p, temps, obs, mem, s.dt)
+            out, nxt = soft_plan_step(config, p, temps, obs, mem, s.dt)
+            return _as_command(out), nxt
 
-        return closed_loop_step(plan, config, p, s, u, m, k, "kinematic")
+        return closed_loop_step(plan, config, p, s, u, length, m, k, "kinematic")
 
     plan_b = jax.vmap(functools.partial(soft_plan_step, config), (0, None, 0, 0, 0))
 
     def whole():
         def plan(obs, mem):
-            return plan_b(params, temps, obs, mem, scenario.dt)
+            out, nxt = plan_b(params, temps, obs, mem, scenario.dt)
+            return _as_command(out), nxt
 
         return closed_loop_step(
-            plan, config, params, scenario, usv, memory, k, "kinematic", batched=True
+            plan,
+            config,
+            params,
+            scenario,
+            usv,
+            tether,
+            memory,
+            k,
+            "kinematic",
+            batched=True,
         )
 
-    each = jax.jit(jax.vmap(one))(params, scenario, usv, memory)
-    return usv, memory, each, jax.jit(whole)()
+    each = jax.jit(jax.vmap(one))(params, scenario, usv, tether, memory)
+    return usv, tether, each, jax.jit(whole)()
 
 
 @pytest.mark.parametrize("planner", ["tta-vo", "basic-vo"])
 def test_batched_step_equals_per_scenario_step(batch, planner):
     config, params, scenario = batch
     with jax.enable_x64(True):
-        usv, memory, each, whole = _steps(
+        usv, tether, each, whole = _steps(
             config.replace(planner=planner), params, scenario
         )
         for a, b in zip(jax.tree.leaves(each), jax.tree.leaves(whole), strict=True):
@@ -95,6 +123,8 @@ def test_batched_step_equals_per_scenario_step(batch, planner):
         np.testing.assert_array_equal(np.asarray(each.t), t)
         np.testing.assert_array_equal(each.obs.usv_position, usv.position)
         np.testing.assert_array_equal(each.obs.usv_velocity, usv.velocity)
+        np.testing.assert_array_equal(each.obs.tether_length, tether)
+        np.testing.assert_array_equal(each.obs.route, scenario.route)
         true = scenario.obstacles
         want_xy = np.asarray(true.position[..., :2]) + t[:, None, None] * np.asarray(
             true.velocity
@@ -117,22 +147,60 @@ def test_batched_step_equals_per_scenario_step(batch, planner):
         np.testing.assert_array_equal(again.obstacles.position, seen.position)
         np.testing.assert_array_equal(again.obstacles.velocity, seen.velocity)
 
-        # The metrics' radius: the plan's r_disc, except basic-vo (tether-aware).
-        if planner == "basic-vo":
-            radius = jax.vmap(functools.partial(tether_radius, config))
-            want_r = radius(params, each.obs, memory.tether_length)
-            assert not np.allclose(each.plan.r_disc, want_r)
-        else:
-            want_r = each.plan.r_disc
+        # The metrics' radius: tether-aware from the simulator's L on the true
+        # state, for every planner (never the plan's r_disc).
+        radius = jax.vmap(functools.partial(tether_radius, config))
+        want_r = radius(params, jax.vmap(truth)(each.obs, each.true_obs), tether)
         np.testing.assert_array_equal(each.r_tether, want_r)
+        r_safe = np.asarray(params.usv_safety_radius)[:, None]
+        assert np.all(np.asarray(each.r_tether) >= r_safe)
 
-        plan = each.plan
+        done = each.enforced
         move = jax.vmap(functools.partial(usv_step, "kinematic"))
-        want_usv = move(usv, plan.speed_cmd, plan.heading_cmd, scenario)
+        want_usv = move(usv, done.speed, done.heading, scenario)
         for a, b in zip(
             jax.tree.leaves(each.usv), jax.tree.leaves(want_usv), strict=True
         ):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-        np.testing.assert_array_equal(
-            each.metrics.m_tet, plan.tether_length - plan.distance_3d
+        d3 = np.linalg.norm(
+            np.asarray(each.obs.usv_position) - np.asarray(each.obs.hrov_position),
+            axis=-1,
         )
+        np.testing.assert_allclose(
+            each.metrics.m_tet, np.asarray(done.tether_length) - d3, atol=1e-12
+        )
+
+
+def test_enforce_clips_counts_and_passes_commands_within_limits():
+    """Within the limits a command passes bit for bit; outside, it is clipped to the
+    speed and tether limits and flagged; a non-finite command stops the USV."""
+    with jax.enable_x64(True):
+        sim = build(paper_scenario(), dtype=jnp.float64)
+        p, dt = sim.params, sim.scenario.dt
+        prev = jnp.asarray(30.0)
+        low, high = tether_limits(p, prev, dt)
+        np.testing.assert_allclose([low, high], [30.0 - 0.02, 30.0 + 0.035])
+        ok = enforce(p, Command(jnp.asarray(1.0), jnp.asarray(0.3), high), 0.0, prev, dt)
+        assert not bool(ok.violation) and bool(ok.finite)
+        assert float(ok.speed) == 1.0 and float(ok.tether_length) == float(high)
+        cases = [
+            (5.0, 0.3, 30.0, 1.3, 30.0),  # too fast
+            (-1.0, 0.3, 30.0, 0.0, 30.0),  # backwards
+            (1.0, 0.3, 31.0, 1.0, 30.035),  # paid out faster than L̇_rel
+            (1.0, 0.3, 10.0, 1.0, 29.98),  # reeled in faster than L̇_rec
+        ]
+        for speed, heading, length, want_u, want_l in cases:
+            cmd = Command(jnp.asarray(speed), jnp.asarray(heading), jnp.asarray(length))
+            out = enforce(p, cmd, 0.0, prev, dt)
+            assert bool(out.violation) and bool(out.finite)
+            assert float(out.speed) <= 1.3 * (1 + 1e-5)
+            np.testing.assert_allclose(
+                [float(out.speed), float(out.tether_length)], [want_u, want_l]
+            )
+        bad = Command(jnp.asarray(jnp.nan), jnp.asarray(0.3), jnp.asarray(30.0))
+        out = enforce(p, bad, 0.7, prev, dt)
+        assert not bool(out.finite)
+        assert float(out.speed) == 0.0 and float(out.heading) == 0.7
+        assert float(out.tether_length) == 30.0
+        wrapped = enforce(p, Command(jnp.asarray(1.0), jnp.asarray(7.0), prev), 0, prev, dt)
+        np.testing.assert_allclose(float(wrapped.heading), 7.0 - 2 * np.pi)

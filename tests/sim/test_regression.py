@@ -78,7 +78,7 @@ def test_engine_variants_decide_as_plan_step(variant):
     _, _, _, traj, _, ref = _engine_and_reference(dtype, options, 6, 150)
     assert np.any(traj.mode == MODE_EVASIVE) and np.any(traj.mode == MODE_EMERGENCY)
     np.testing.assert_array_equal(traj.mode, ref.mode)
-    np.testing.assert_array_equal(traj.v_cmd, ref.velocity_cmd)
+    np.testing.assert_array_equal(traj.u_cmd, ref.speed_cmd)
     np.testing.assert_array_equal(traj.psi_cmd, ref.heading_cmd)
     np.testing.assert_array_equal(traj.L_tet, ref.tether_length)
 
@@ -106,7 +106,7 @@ def test_decisions_identical_to_full_grid_plan_step(runs):
     *_, traj, _, ref = runs
     np.testing.assert_array_equal(traj.mode, ref.mode)
     np.testing.assert_array_equal(traj.release, ref.release)
-    np.testing.assert_array_equal(traj.v_cmd, ref.velocity_cmd)
+    np.testing.assert_array_equal(traj.u_cmd, ref.speed_cmd)
     np.testing.assert_array_equal(traj.psi_cmd, ref.heading_cmd)
     np.testing.assert_array_equal(traj.L_tet, ref.tether_length)
     np.testing.assert_allclose(traj.r_disc, ref.r_disc, rtol=1e-5, atol=0)

@@ -63,7 +63,8 @@ class Enforced:
     """A command after the simulator's checks (docs/planners.md).
 
     Attributes:
-        speed: () m/s, in [0, u_max·(1 + SPEED_TOLERANCE)].
+        speed: () m/s, in [0, u_max·(1 + SPEED_TOLERANCE)] (u_max when the command
+            exceeded that).
         heading: () rad, wrapped to (−π, π].
         tether_length: () m, L_tet^k within the tether limits and rates.
         finite: () bool, the planner's command was finite (else: stop, hold heading
@@ -119,7 +120,8 @@ def enforce(
     low, high = tether_limits(params, tether_prev, dt)
     bad_speed = (speed < 0.0) | (speed > u_top)
     bad_length = (length < low) | (length > high)
-    speed = jnp.clip(speed, 0.0, u_top)
+    # Round-off above u_max passes (bounded by u_top); a real violation gets u_max.
+    speed = jnp.where(speed > u_top, params.speed_max, jnp.maximum(speed, 0.0))
     length = jnp.clip(length, low, high)
     heading = jnp.where(jnp.abs(heading) <= jnp.pi, heading, wrap(heading))
     return Enforced(speed, heading, length, finite, bad_speed | bad_length)

@@ -87,6 +87,10 @@ def trajectory_arrays(
     n = sim.n_obstacles
     out: dict[str, np.ndarray] = {}
     for field in dataclasses.fields(trajectory):
+        if field.name == "diagnostics":  # a planner's own: diag_<name> arrays
+            for key, value in (getattr(trajectory, field.name) or {}).items():
+                out[f"diag_{key}"] = np.asarray(jax.device_get(value))
+            continue
         value = np.asarray(jax.device_get(getattr(trajectory, field.name)))
         if field.name in _SLOT_AXIS_KEYS:
             value = value[:, :n]

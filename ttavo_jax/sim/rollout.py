@@ -50,7 +50,8 @@ class Trajectory:
     v_obs_seen: jax.Array  # (K, N, 2) m/s, as seen by the planner (noise)
     psi_obs: jax.Array  # (K, N) rad
     v_nom: jax.Array  # (K, 2) m/s
-    v_cmd: jax.Array  # (K, 2) m/s
+    v_cmd: jax.Array  # (K, 2) m/s, executed: u_cmd·(cos ψ_cmd, sin ψ_cmd)
+    u_cmd: jax.Array  # (K,) m/s, executed speed command
     psi_cmd: jax.Array  # (K,) rad
     mode: jax.Array  # (K,) int32
     release: jax.Array  # (K,) bool
@@ -128,6 +129,7 @@ def _record(step: LoopStep, diag: dict[str, jax.Array]) -> Trajectory:
         psi_obs=true_obs.heading,
         v_nom=diag["velocity_nom"],
         v_cmd=step.velocity_cmd,
+        u_cmd=step.enforced.speed,
         psi_cmd=step.enforced.heading,
         mode=diag["mode"],
         release=diag["release"],
