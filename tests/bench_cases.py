@@ -12,7 +12,7 @@ import numpy as np
 from ttavo_jax.core.types import Config, Params
 from ttavo_jax.sim.encounters import EncounterSpec, generate_batch
 from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.studies.bench_inputs import encounter_batch, paper_simulation
+from ttavo_jax.studies.bench.inputs import encounter_batch, paper_simulation
 
 
 @dataclasses.dataclass(frozen=True)

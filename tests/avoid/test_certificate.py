@@ -16,7 +16,7 @@ from certificate_check import check_certificate
 from ttavo_jax.avoid.certificate import Maneuver
 from ttavo_jax.avoid.classify import AVOIDABLE, certify
 from ttavo_jax.config.scenario import parse_scenario
-from ttavo_jax.studies.avoid import avoid_spec, reference_arrays
+from ttavo_jax.studies.avoid.encounter import avoid_spec, reference_arrays
 
 DURATION = 60.0
 

@@ -79,8 +79,8 @@ def test_import_changes_no_global_state():
     code = (
         "import os, jax\n"
         "before, x64 = dict(os.environ), jax.config.jax_enable_x64\n"
-        "import ttavo_jax, ttavo_jax.cli, ttavo_jax.studies.paper\n"
-        "import ttavo_jax.studies.run, ttavo_jax.studies.figures_run\n"
+        "import ttavo_jax, ttavo_jax.cli, ttavo_jax.studies.run.paper\n"
+        "import ttavo_jax.studies.run.simulate, ttavo_jax.studies.figures.run\n"
         "changed = set(os.environ.items()) ^ set(before.items())\n"
         "assert not changed, changed\n"
         "assert jax.config.jax_enable_x64 == x64\n"

@@ -1,4 +1,4 @@
-"""``ttavo paper`` and the workflow it calls (:mod:`ttavo_jax.studies.paper`)."""
+"""``ttavo paper`` and the workflow it calls (:mod:`ttavo_jax.studies.run.paper`)."""
 
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ from ttavo_jax.core.geometry import wrap
 from ttavo_jax.core.planner import plan_step, window_size
 from ttavo_jax.core.types import MODE_EMERGENCY, MODE_EVASIVE, MODE_NOMINAL, Config
 from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.studies.bench_inputs import encounter_batch, planner_inputs
+from ttavo_jax.studies.bench.inputs import encounter_batch, planner_inputs
 
 N_SCENARIOS = 16
 N_STEPS = 300

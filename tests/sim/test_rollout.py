@@ -31,7 +31,7 @@ from ttavo_jax.core.types import (
 from ttavo_jax.io.trajectory import load_trajectory, save_trajectory, trajectory_arrays
 from ttavo_jax.sim.build import build
 from ttavo_jax.sim.rollout import rollout
-from ttavo_jax.studies.run import metrics_summary
+from ttavo_jax.studies.run.simulate import metrics_summary
 
 SQRT3 = math.sqrt(3.0)
 

@@ -20,7 +20,9 @@ import pytest
 from bench_cases import benchmark_and_paper, jax_trajectory
 
 from ttavo_jax.cli import main
-from ttavo_jax.studies import bench, bench_inputs, profile, profile_report, roofline
+from ttavo_jax.studies.bench import inputs as bench_inputs
+from ttavo_jax.studies.bench import profile, profile_report, roofline
+from ttavo_jax.studies.bench import throughput as bench
 
 ROOT = Path(__file__).resolve().parents[2]
 PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "device"}

@@ -27,8 +27,8 @@ from ttavo_jax.core.types import (
     Params,
 )
 from ttavo_jax.core.vo import candidate_headings
-from ttavo_jax.studies import numpy_baseline
-from ttavo_jax.studies.numpy_baseline import TRAJECTORY_NAMES, numpy_rollout
+from ttavo_jax.studies.bench import numpy_baseline
+from ttavo_jax.studies.bench.numpy_baseline import TRAJECTORY_NAMES, numpy_rollout
 
 EXACT = ("mode", "release")
 # the end-point distance of the VO and atan2 differ by round-off between NumPy and XLA

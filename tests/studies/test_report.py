@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
-from ttavo_jax.studies import report, statistics
-from ttavo_jax.studies.statistics import ReportInputs
+from ttavo_jax.studies.sweep import report, statistics
+from ttavo_jax.studies.sweep.statistics import ReportInputs
 
 
 def test_wilson_interval_hand_values():

@@ -1,4 +1,4 @@
-"""Sweeps over fixed encounter sets: studies/sets.py and studies/figures_sets.py."""
+"""Sweeps over fixed encounter sets: studies/sweep/sets.py and set_figures.py."""
 
 import csv
 import tomllib
@@ -11,8 +11,9 @@ from matplotlib.figure import Figure
 
 from ttavo_jax.config.sweep import parse_sweep
 from ttavo_jax.sim import encounters
-from ttavo_jax.studies import figures_sets, sets
-from ttavo_jax.studies.sweep import generate_scenarios
+from ttavo_jax.studies.sweep import set_figures as figures_sets
+from ttavo_jax.studies.sweep import sets
+from ttavo_jax.studies.sweep.engine import generate_scenarios
 
 SWEEP = """
 [sweep]

@@ -22,9 +22,10 @@ from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import load_sweep, memory_estimate
 from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.core.types import PARAM_KEYS, RH_PARAM_KEYS
-from ttavo_jax.studies import chunks as store
-from ttavo_jax.studies import sweep, sweep_outputs
-from ttavo_jax.studies.sweep_table import results_columns
+from ttavo_jax.studies.sweep import chunks as store
+from ttavo_jax.studies.sweep import engine as sweep
+from ttavo_jax.studies.sweep import outputs as sweep_outputs
+from ttavo_jax.studies.sweep.table import results_columns
 
 PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "xla_flags",
                    "device", "determinism"}  # fmt: skip

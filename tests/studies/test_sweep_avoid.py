@@ -12,9 +12,9 @@ import pytest
 from ttavo_jax.avoid.classify import AVOIDABLE, UNAVOIDABLE, UNDECIDED
 from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.sim import encounters
-from ttavo_jax.studies import sweep_avoid
-from ttavo_jax.studies.avoid_batch import reconcile
-from ttavo_jax.studies.sweep import run_sweep
+from ttavo_jax.studies.avoid.batch import reconcile
+from ttavo_jax.studies.sweep import avoid as sweep_avoid
+from ttavo_jax.studies.sweep.engine import run_sweep
 
 SWEEP = """
 [sweep]
@@ -95,7 +95,7 @@ def test_cache_resumes_without_reclassifying(swept, monkeypatch):
     result, out = swept
     calls = []
     monkeypatch.setattr(
-        "ttavo_jax.studies.avoid_batch.classify",
+        "ttavo_jax.studies.avoid.batch.classify",
         lambda *a, **k: calls.append(1) or (_ for _ in ()).throw(AssertionError),
     )
     columns, record = sweep_avoid.sweep_avoidability(result, out)

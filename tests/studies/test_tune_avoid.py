@@ -9,8 +9,8 @@ import pytest
 from ttavo_jax.avoid.classify import classify
 from ttavo_jax.config.kit import ConfigError, loads_toml
 from ttavo_jax.config.tune import parse_tune
-from ttavo_jax.studies import tune
-from ttavo_jax.studies.tune_eval import evaluation_table
+from ttavo_jax.studies.tune import engine as tune
+from ttavo_jax.studies.tune.evaluate import evaluation_table
 
 TUNE = """\
 [tune]

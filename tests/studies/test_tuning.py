@@ -33,8 +33,8 @@ from ttavo_jax.core import soft_rollout
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim.build import build
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.studies import tune
-from ttavo_jax.studies.statistics import wilson_interval
+from ttavo_jax.studies.sweep.statistics import wilson_interval
+from ttavo_jax.studies.tune import engine as tune
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     with reported_as(out, "--out"):
         save_trajectory(out, arrays)
     if plot is not None:
-        from ttavo_jax.studies.figures_avoid import reference_figure
+        from ttavo_jax.studies.avoid import reference_figure
 
         fig = reference_figure(
             arrays, title=f"{Path(args.scenario).name}: {result.cls}"

@@ -1,5 +1,5 @@
-"""``ttavo bench``: closed-loop throughput (:mod:`ttavo_jax.studies.bench`) or the
-per-part profile of one step (``--profile``, :mod:`ttavo_jax.studies.profile`)."""
+"""``ttavo bench``: closed-loop throughput or the per-part profile of one step
+(``--profile``), both from :mod:`ttavo_jax.studies.bench`."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from typing import Any
 from ttavo_jax.studies.bench import (
     DEFAULT_BATCHES,
     DEFAULT_CAPACITY,
+    DEFAULT_SEED,
     DEFAULT_STEPS,
     NUMPY_SCENARIOS,
+    PROFILE_BATCH,
 )
-from ttavo_jax.studies.bench_inputs import DEFAULT_SEED
-from ttavo_jax.studies.profile import PROFILE_BATCH
 
 
 def _batches(text: str) -> list[int]:
@@ -129,13 +129,12 @@ def run(args: argparse.Namespace) -> int:
     # float32 runs with x64 off: the kernels promote float32 inputs under x64.
     with jax.enable_x64(args.dtype == "float64"):
         if args.avoid:
-            from ttavo_jax.studies.bench_avoid import format_avoid, run_avoid_benchmark
+            from ttavo_jax.studies.bench import format_avoid, run_avoid_benchmark
 
             record = run_avoid_benchmark(args.avoid, log)
             text = format_avoid(record)
         elif args.profile:
-            from ttavo_jax.studies.profile import run_profile
-            from ttavo_jax.studies.profile_report import format_profile
+            from ttavo_jax.studies.bench import format_profile, run_profile
 
             record = run_profile(
                 args.profile_batch, args.steps, args.capacity, dtype, args.seed, log

@@ -1,4 +1,4 @@
-"""``ttavo paper``: the paper's experiment (:mod:`ttavo_jax.studies.paper`)."""
+"""``ttavo paper``: the paper's experiment (:mod:`ttavo_jax.studies.run.paper`)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``ttavo paper``; ConfigError if ``--out`` cannot be written."""
-    from ttavo_jax.studies.paper import run_paper
+    from ttavo_jax.studies.run import run_paper
 
     summary = run_paper(
         args.out, x64=args.x64, log=lambda line: print(line, flush=True)

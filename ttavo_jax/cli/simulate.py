@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     with reported_as(out, "--out"):
         save_trajectory(out, arrays)
     if plot is not None:
-        from ttavo_jax.studies.figures_run import run_figure
+        from ttavo_jax.studies.figures import run_figure
 
         fig = run_figure(
             arrays, title=f"{Path(str(args.scenario)).name}, {spec.planner}"

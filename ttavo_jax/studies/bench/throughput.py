@@ -8,14 +8,15 @@ For the paper configuration (N_ψ × N_u = 150 × 13, three vessels, N_z = 10, N
   of states recorded in closed-loop runs of the same encounters, so that the fraction
   needing the candidate grid is the one the simulator meets;
 * ``rollout`` — ``rollout.rollout_batch(…, record=False)`` over K steps (metrics
-  included) on the encounters of :func:`ttavo_jax.studies.bench_inputs.encounter_batch`;
-* the same closed loop as plain NumPy (:mod:`ttavo_jax.studies.numpy_baseline`), the
-  reference for the speed-ups and the source of the planner-step states.
+  included) on the encounters of
+  :func:`ttavo_jax.studies.bench.inputs.encounter_batch`;
+* the same closed loop as plain NumPy (:mod:`ttavo_jax.studies.bench.numpy_baseline`),
+  the reference for the speed-ups and the source of the planner-step states.
 
 Compile time (``lower`` + ``compile``) and steady-state throughput (median of ≥ 3 timed
 calls after a warm-up call, ``block_until_ready``) are reported separately. Every record
 carries :func:`ttavo_jax.runtime.provenance`. The per-part profile is
-:mod:`ttavo_jax.studies.profile`.
+:mod:`ttavo_jax.studies.bench.profile`.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from ttavo_jax.core.types import (
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim.batch_planner import batch_planner
 from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.studies.bench_inputs import (
+from ttavo_jax.studies.bench.inputs import (
     DEFAULT_SEED,
     StateBatch,
     encounter_batch,

@@ -4,8 +4,8 @@ Execution: the points are grouped by their static combination (``Config``, model
 each group compiles ONE function — ``jax.vmap`` of the rollout over (scenario,
 parameter point) pairs — and runs it over fixed-size padded chunks of pairs, so the
 chunk count never causes a recompilation. Every chunk's per-run metrics are written
-atomically to ``DIR/chunks/`` (:mod:`ttavo_jax.studies.chunks`) as soon as its wave
-is done: a run stopped at any moment (Ctrl-C raises KeyboardInterrupt through here
+atomically to ``DIR/chunks/`` (:mod:`~ttavo_jax.studies.sweep.chunks`) as soon as its
+wave is done: a run stopped at any moment (Ctrl-C raises KeyboardInterrupt through here
 unchanged, a kill) keeps every finished chunk, and ``resume=True`` continues to
 byte-identical results. The stored hash of the resolved sweep, which includes the
 package version, refuses to resume a different sweep.
@@ -16,12 +16,12 @@ byte-identical on 1 or N devices; with ``jax.distributed`` each process computes
 its share of the chunks into the same, shared DIR and process 0 merges them after a
 barrier. Neither count enters the hash.
 
-Outputs in DIR (docs/files.md; written by :mod:`ttavo_jax.studies.sweep_outputs`):
+Outputs in DIR (docs/files.md; written by :mod:`ttavo_jax.studies.sweep.outputs`):
 ``sweep.json``, ``results.csv`` (one row per point × scenario,
-:mod:`ttavo_jax.studies.sweep_table`), ``results.npz``, ``summary.json`` (per point:
+:mod:`ttavo_jax.studies.sweep.table`), ``results.npz``, ``summary.json`` (per point:
 safe rate and CI, failure counts, medians), ``report.md`` with PNG figures
-(:mod:`ttavo_jax.studies.report`) and ``timing.json`` (one record per session); each
-records :func:`ttavo_jax.runtime.provenance`.
+(:mod:`~ttavo_jax.studies.sweep.report`) and ``timing.json`` (one record per session);
+each records :func:`ttavo_jax.runtime.provenance`.
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ from ttavo_jax.core.types import Config, Params
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters, export, sharding
 from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.studies import chunks as store
-from ttavo_jax.studies import report
-from ttavo_jax.studies.sweep_outputs import write_results
+from ttavo_jax.studies.sweep import chunks as store
+from ttavo_jax.studies.sweep import report
+from ttavo_jax.studies.sweep.outputs import write_results
 
 # Traces of the chunk function per static combination, and its compilations per
 # (static combination, device): one trace per combination and one executable per
@@ -87,12 +87,12 @@ def generate_scenarios(sweep: Sweep, indices: Any = None):
     if indices is None:
         indices = np.arange(sweep.scenarios)
     if sweep.situations:  # fixed encounters instead of the generator's
-        from ttavo_jax.studies.sets import situation_batch
+        from ttavo_jax.studies.sweep.sets import situation_batch
 
         with x64(sweep):
             return situation_batch(sweep, indices)
     if sweep.exclude_unavoidable:
-        from ttavo_jax.studies.sweep_avoid import generate_avoidable
+        from ttavo_jax.studies.sweep.avoid import generate_avoidable
 
         with x64(sweep):
             return generate_avoidable(sweep, indices)[:2]
@@ -352,14 +352,17 @@ def run_sweep(
 def _write_with_avoidability(result: SweepResult, out: Path, progress: bool) -> None:
     """Classify the encounters (docs/avoidability.md) and write every output with the
     avoidability columns, report section, figure and summary."""
-    from ttavo_jax.studies import sweep_avoid
-    from ttavo_jax.studies.sweep_table import report_inputs
+    from ttavo_jax.studies.sweep import avoid as sweep_avoid
+    from ttavo_jax.studies.sweep.table import report_inputs
 
     columns, record = sweep_avoid.sweep_avoidability(result, out, progress)
     result.timing["avoidability_s"] = round(record["seconds"], 3)
     inputs = report_inputs(result, columns)
     write_results(
-        result, out, columns, sweep_avoid.sections(record),
+        result,
+        out,
+        columns,
+        sweep_avoid.sections(record),
         [*report.FIGURES, sweep_avoid.failure_figures(result)],
         {"avoidability": sweep_avoid.avoidability_summary(inputs, record)},
     )

@@ -17,11 +17,11 @@ import numpy as np
 from ttavo_jax.config.tune import TuneConfig
 from ttavo_jax.core.types import Params
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.studies.statistics import mcnemar_exact, wilson_interval
-from ttavo_jax.studies.sweep import chunk_function
+from ttavo_jax.studies.sweep.engine import chunk_function
+from ttavo_jax.studies.sweep.statistics import mcnemar_exact, wilson_interval
 
 if TYPE_CHECKING:
-    from ttavo_jax.studies.tune import TuneResult
+    from ttavo_jax.studies.tune.engine import TuneResult
 
 # Short names of the tuned keys in tables and progress lines (the paper's symbols).
 SHORT_NAMES = {
@@ -115,7 +115,7 @@ def evaluate(
         cfg: the tuning configuration (test seed, planner, model, run length).
         points: label → parameter values over the start point (``{}``: the start).
         scenarios: Scenario batch of the n test encounters (leading axis n), from
-            ``studies.tune.encounter_batch(cfg, cfg.test_seed, …)``.
+            ``studies.tune.engine.encounter_batch(cfg, cfg.test_seed, …)``.
         dtype: float dtype of the runs.
 
     Returns:
@@ -159,8 +159,12 @@ def evaluation_table(result: TuneResult) -> str:
     ev = result.evaluation
     lines = _evaluation_lines(ev, "held-out encounters")
     if "avoidable" in ev:
-        lines += ["", *_evaluation_lines(ev["avoidable"], "avoidable held-out encounters "
-                                         "(docs/avoidability.md)")]
+        lines += [
+            "",
+            *_evaluation_lines(
+                ev["avoidable"], "avoidable held-out encounters (docs/avoidability.md)"
+            ),
+        ]
     return "\n".join(lines)
 
 

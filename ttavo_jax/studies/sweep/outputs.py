@@ -15,11 +15,11 @@ import numpy as np
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.io.results import csv_text, json_text, npz_bytes, write_json
 from ttavo_jax.runtime import provenance
-from ttavo_jax.studies import report, statistics
-from ttavo_jax.studies.sweep_table import report_inputs, results_columns, scenario_table
+from ttavo_jax.studies.sweep import report, statistics
+from ttavo_jax.studies.sweep.table import report_inputs, results_columns, scenario_table
 
 if TYPE_CHECKING:
-    from ttavo_jax.studies.sweep import SweepResult
+    from ttavo_jax.studies.sweep.engine import SweepResult
 
 
 def results_arrays(result: SweepResult, extra: Mapping[str, np.ndarray]) -> dict:
@@ -77,7 +77,7 @@ def write_results(
             to results.csv and results.npz (``extra_<name>``) and passed to the
             report sections (``ReportInputs.extra``).
         sections, figures: the report's sections and figure makers
-            (:mod:`ttavo_jax.studies.report`).
+            (:mod:`ttavo_jax.studies.sweep.report`).
         summary_extra: more top-level entries of summary.json (another study's
             summary, e.g. ``avoidability``).
     """

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from ttavo_jax.studies.bench import fmt_load, machine_line
-from ttavo_jax.studies.profile import NAME_WIDTH, PROFILE_ROUNDS
-from ttavo_jax.studies.roofline import FLOP_CATEGORIES
+from ttavo_jax.studies.bench.profile import NAME_WIDTH, PROFILE_ROUNDS
+from ttavo_jax.studies.bench.roofline import FLOP_CATEGORIES
+from ttavo_jax.studies.bench.throughput import fmt_load, machine_line
 
 
 def _operation_lines(record: dict[str, Any]) -> list[str]:

@@ -45,8 +45,8 @@ from ttavo_jax.core.types import Config, Params
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.studies.tune_eval import evaluate, evaluation_table, short_name
-from ttavo_jax.studies.tune_files import (
+from ttavo_jax.studies.tune.evaluate import evaluate, evaluation_table, short_name
+from ttavo_jax.studies.tune.files import (
     TrainState,
     load_checkpoint,
     prepare_output,
@@ -96,7 +96,7 @@ def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray
     ``cfg.encounters`` is ``"all"``."""
     if cfg.encounters == "all" or n == 0:
         return None
-    from ttavo_jax.studies.avoid_batch import classify_batch
+    from ttavo_jax.studies.avoid.batch import classify_batch
 
     scenarios, _ = encounter_batch(cfg, seed, n, dtype)
     data = classify_batch(
@@ -106,8 +106,11 @@ def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray
     if not keep.any():
         from ttavo_jax.config.kit import ConfigError
 
-        raise ConfigError(cfg.source, "tune.encounters",
-                          f"none of the {n} encounters of seed {seed} is avoidable")
+        raise ConfigError(
+            cfg.source,
+            "tune.encounters",
+            f"none of the {n} encounters of seed {seed} is avoidable",
+        )
     return keep
 
 
@@ -281,7 +284,10 @@ def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
     raw = jnp.asarray([t.raw0() for t in transforms], dtype)
     optimizer = make_optimizer(cfg)
     train, _ = encounter_batch(
-        cfg, cfg.seed, cfg.train_scenarios, dtype,
+        cfg,
+        cfg.seed,
+        cfg.train_scenarios,
+        dtype,
         keep=avoidable_mask(cfg, cfg.seed, cfg.train_scenarios, dtype),
     )
     if _size(train) < cfg.batch_size:
@@ -289,9 +295,13 @@ def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
     val = None
     if cfg.validation_scenarios:
         val, _ = encounter_batch(
-            cfg, cfg.validation_seed, cfg.validation_scenarios, dtype,
-            keep=avoidable_mask(cfg, cfg.validation_seed, cfg.validation_scenarios,
-                                dtype),
+            cfg,
+            cfg.validation_seed,
+            cfg.validation_scenarios,
+            dtype,
+            keep=avoidable_mask(
+                cfg, cfg.validation_seed, cfg.validation_scenarios, dtype
+            ),
         )
     task = _Task(
         cfg=cfg,

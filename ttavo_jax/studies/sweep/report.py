@@ -1,7 +1,7 @@
 """The sweep report: ``report.md`` and its PNG figures.
 
-Every sentence is generated from the numbers (:mod:`ttavo_jax.studies.statistics`) to
-answer "how safe is the published method, and which extension fixes which failure?".
+Every sentence is generated from the numbers (:mod:`.statistics`) to answer "how safe
+is the published method, and which extension fixes which failure?".
 The report is a list of section functions (:data:`SECTIONS`), each taking a
 :class:`Context` and returning its Markdown lines; another study adds its own by
 passing ``sections=[*SECTIONS[:-1], my_section, SECTIONS[-1]]`` (the last one is the
@@ -22,8 +22,8 @@ import numpy as np
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
 from ttavo_jax.sim.spec import PARAM_DEFAULTS
-from ttavo_jax.studies import figures_sweep as fig
-from ttavo_jax.studies.statistics import (
+from ttavo_jax.studies.sweep import figures as fig
+from ttavo_jax.studies.sweep.statistics import (
     MARGINAL,
     PAPER_SETTINGS,
     PointStats,

@@ -25,15 +25,19 @@ import numpy as np
 
 from ttavo_jax.avoid.classify import AVOIDABLE, CLASSES, UNAVOIDABLE, classify
 from ttavo_jax.sim import encounters
-from ttavo_jax.studies import report
-from ttavo_jax.studies.avoid_batch import (
+from ttavo_jax.studies.avoid.batch import (
     classify_batch,
     digest_of,
     physical_key,
     reconcile,
     take,
 )
-from ttavo_jax.studies.statistics import ReportInputs, reference_point, wilson_interval
+from ttavo_jax.studies.sweep import report
+from ttavo_jax.studies.sweep.statistics import (
+    ReportInputs,
+    reference_point,
+    wilson_interval,
+)
 
 MAX_ATTEMPTS = 8
 FAILURE_FIGURES = 3
@@ -371,7 +375,7 @@ def failure_figures(result: Any):
         worst = worst_failures(inputs, j, FAILURE_FIGURES)
         if not len(worst):
             return {}
-        from ttavo_jax.studies.figures_avoid import failures_figure
+        from ttavo_jax.studies.avoid.figures import failures_figure
 
         draw = functools.partial(failures_figure, result, j, list(worst))
         return {"avoid_failures": ("avoid_failures.png", draw)}

@@ -4,13 +4,13 @@
 Each part of a step (observe, prelude and its pieces, the compacted evade and one
 round of each of its parts, finish, metrics, the vehicle update, and the whole step in
 one jit) is jitted and vmapped on its own and timed on a batch of recorded closed-loop
-states (:func:`ttavo_jax.studies.bench_inputs.recorded_states`). The evade parts are
+states (:func:`ttavo_jax.studies.bench.inputs.recorded_states`). The evade parts are
 those of the engine (:mod:`ttavo_jax.sim.batch_planner`): the candidate window of a
 scenario whose v_nom is forbidden, the VO screen of one (scenario, in-risk obstacle)
 pair, the exact VO of a pair the screen leaves undecided, and the selection. The
 elementwise operations of each part are counted on its jaxpr
-(:mod:`ttavo_jax.studies.roofline`, cross-checked with XLA's cost analysis) and summed
-per scenario-step, each evade part weighted by how often the engine runs it on the
+(:mod:`.roofline`, cross-checked with XLA's cost analysis) and summed per
+scenario-step, each evade part weighted by how often the engine runs it on the
 profiled batch (:func:`call_weights`), into a compute bound.
 """
 
@@ -53,21 +53,21 @@ from ttavo_jax.sim.batch_planner import (
     batch_planner,
     pair_geometry,
 )
-from ttavo_jax.studies.bench import (
-    DEFAULT_STEPS,
-    NUMPY_SCENARIOS,
-    capacity_for,
-    machine_info,
-    time_function,
-)
-from ttavo_jax.studies.bench_inputs import DEFAULT_SEED, StateBatch, recorded_states
-from ttavo_jax.studies.roofline import (
+from ttavo_jax.studies.bench.inputs import DEFAULT_SEED, StateBatch, recorded_states
+from ttavo_jax.studies.bench.roofline import (
     FLOP_CATEGORIES,
     LANES_PER_CYCLE,
     bound_s,
     count_ops,
     cpu_ghz,
     xla_flops,
+)
+from ttavo_jax.studies.bench.throughput import (
+    DEFAULT_STEPS,
+    NUMPY_SCENARIOS,
+    capacity_for,
+    machine_info,
+    time_function,
 )
 
 PROFILE_BATCH = 1024

@@ -6,8 +6,8 @@
 * :func:`planner_inputs` — the planner's inputs at every step of a recorded trajectory
   (the regression test replays them through the full-grid ``plan_step``);
 * :func:`recorded_states` — closed-loop planner states of those encounters, from the
-  NumPy baseline (:mod:`ttavo_jax.studies.numpy_baseline`, timed on the way), for the
-  benchmark's planner-step timing and the profile.
+  NumPy baseline (:mod:`~ttavo_jax.studies.bench.numpy_baseline`, timed on the way),
+  for the benchmark's planner-step timing and the profile.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from ttavo_jax.core.types import (
 )
 from ttavo_jax.core.vehicles import first_route_direction
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.studies.numpy_baseline import numpy_rollout
+from ttavo_jax.studies.bench.numpy_baseline import numpy_rollout
 
 DEFAULT_SEED = 0
 

@@ -1,5 +1,5 @@
 """Operation counts of jaxprs and the compute bound they give (the roofline of
-``ttavo bench --profile``, :mod:`ttavo_jax.studies.profile`)."""
+``ttavo bench --profile``, :mod:`ttavo_jax.studies.bench.profile`)."""
 
 from __future__ import annotations
 

@@ -21,8 +21,8 @@ from ttavo_jax.runtime import provenance
 def run_avoid_benchmark(n: int, log: Callable[[str], None]) -> dict[str, Any]:
     """Classify N default-sweep encounters; the timing record (JSON-able)."""
     from ttavo_jax.config.sweep import load_sweep
-    from ttavo_jax.studies.avoid_batch import classify_batch
-    from ttavo_jax.studies.sweep import generate_scenarios
+    from ttavo_jax.studies.avoid.batch import classify_batch
+    from ttavo_jax.studies.sweep.engine import generate_scenarios
 
     sweep = load_sweep(None)
     n = min(int(n), sweep.scenarios)

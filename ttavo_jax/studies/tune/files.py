@@ -34,10 +34,10 @@ from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.tune import TuneConfig, parse_tune, toml_value
 from ttavo_jax.core import soft_rollout
 from ttavo_jax.io.atomic import atomic_write
-from ttavo_jax.studies.tune_eval import evaluation_table
+from ttavo_jax.studies.tune.evaluate import evaluation_table
 
 if TYPE_CHECKING:
-    from ttavo_jax.studies.tune import TuneResult
+    from ttavo_jax.studies.tune.engine import TuneResult
 
 OUTPUT_FILES = (
     "tune.toml",

@@ -75,7 +75,7 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
     for the encounters ``scenarios`` (recomputed here: rollout and classification).
 
     Args:
-        result: a finished :class:`~ttavo_jax.studies.sweep.SweepResult`.
+        result: a finished :class:`~ttavo_jax.studies.sweep.engine.SweepResult`.
         point: the point index j.
         scenarios: encounter indices (each avoidable, unsafe for point j).
     """
@@ -84,8 +84,8 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
 
     from ttavo_jax.avoid.classify import classify
     from ttavo_jax.sim.rollout import rollout
-    from ttavo_jax.studies.avoid import obstacle_tracks
-    from ttavo_jax.studies.avoid_batch import take
+    from ttavo_jax.studies.avoid.batch import take
+    from ttavo_jax.studies.avoid.encounter import obstacle_tracks
 
     sweep = result.sweep
     p = sweep.points[point]

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.studies.run import (
+from ttavo_jax.studies.run.simulate import (
     dtype_name,
     figure_bytes,
     fmt,
@@ -106,7 +106,7 @@ def paper_figures(trajectories: Mapping[str, Mapping[str, Any]]) -> dict[str, An
     Args:
         trajectories: run name (:data:`RUN_NAMES`) → trajectory arrays.
     """
-    from ttavo_jax.studies import figures_run as fr
+    from ttavo_jax.studies.figures import run as fr
 
     traj = trajectories
     paper_d_bd = PAPER_FIGURES["tta-vo"]["d_bd_min_per_obstacle"]
@@ -181,11 +181,11 @@ def simulate_runs(
 
     Returns:
         ``(trajectories, results)``: name → trajectory arrays, and name →
-        :func:`~ttavo_jax.studies.run.metrics_summary` plus ``mechanisms`` (step
-        category counts) and ``wall_s``.
+        :func:`~ttavo_jax.studies.run.simulate.metrics_summary` plus ``mechanisms``
+        (step category counts) and ``wall_s``.
     """
     from ttavo_jax.io.trajectory import save_trajectory
-    from ttavo_jax.studies.figures_run import category_counts
+    from ttavo_jax.studies.figures.run import category_counts
 
     trajectories: dict[str, dict[str, Any]] = {}
     results: dict[str, dict[str, Any]] = {}

@@ -11,7 +11,7 @@ import numpy as np
 
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
-from ttavo_jax.studies.statistics import (
+from ttavo_jax.studies.sweep.statistics import (
     PointStats,
     ReportInputs,
     parameter_curves,
