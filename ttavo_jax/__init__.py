@@ -5,8 +5,7 @@ setting). For float32 results that do not depend on the batch size, call
 :func:`deterministic_cpu` before the first JAX computation (the ``ttavo`` command does).
 """
 
-from importlib import metadata as _metadata
-
+from ttavo_jax._version import __version__
 from ttavo_jax.core.planner import plan_step
 from ttavo_jax.core.types import (
     Config,
@@ -19,11 +18,6 @@ from ttavo_jax.core.types import (
 )
 from ttavo_jax.runtime import deterministic_cpu, provenance
 from ttavo_jax.sim.rollout import rollout, rollout_batch
-
-try:
-    __version__ = _metadata.version("ttavo_jax")
-except _metadata.PackageNotFoundError:  # running from a source tree, not installed
-    __version__ = "0.1.0"
 
 __all__ = [
     "Config",

@@ -111,7 +111,7 @@ def provenance() -> dict[str, Any]:
     import jax
     import numpy as np
 
-    from ttavo_jax import __version__
+    from ttavo_jax._version import __version__
 
     try:
         import jaxlib

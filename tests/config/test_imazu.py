@@ -13,7 +13,8 @@ import pytest
 from ttavo_jax import cli
 from ttavo_jax.config import imazu
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.scenario import builtin_scenarios, load_scenario_arg
+from ttavo_jax.config.scenario import builtin_scenarios
+from ttavo_jax.config.scenario_arg import load_scenario_arg
 
 # The source's situations (MarWaltz/TUD_RL, tud_rl/envs/_envs/MMG_Imazu.py): target
 # courses in nautical degrees relative to the own ship's, and whether the target is

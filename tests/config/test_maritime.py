@@ -14,7 +14,7 @@ import pytest
 from ttavo_jax import cli
 from ttavo_jax.config import maritime
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.scenario import load_scenario_arg
+from ttavo_jax.config.scenario_arg import load_scenario_arg
 
 pytest.importorskip("maritime_schema")
 

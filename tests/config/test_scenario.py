@@ -18,11 +18,11 @@ from ttavo_jax.config.scenario import (
     dumps_scenario,
     load_builtin,
     load_scenario,
-    load_scenario_arg,
     paper_scenario,
     parse_scenario,
-    write_scenario,
 )
+from ttavo_jax.config.scenario_arg import load_scenario_arg
+from ttavo_jax.io.scenario import write_scenario
 from ttavo_jax.sim.build import build
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,6 +9,7 @@ import pytest
 from sweep_data import ROOT, cli_main, tiny
 
 import ttavo_jax
+import ttavo_jax._version
 from ttavo_jax.config import sweep as sweep_config
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import default_text, load_sweep, parse_sweep
@@ -99,7 +100,7 @@ def test_the_config_hash_includes_the_package_version(monkeypatch):
     sw = load_sweep(ROOT / "sweeps" / "smoke.toml")
     assert sw.canonical()["ttavo_jax"] == ttavo_jax.__version__
     before = sw.config_hash
-    monkeypatch.setattr(ttavo_jax, "__version__", "99.0.0")
+    monkeypatch.setattr(ttavo_jax._version, "__version__", "99.0.0")
     assert sw.canonical()["ttavo_jax"] == "99.0.0" and sw.config_hash != before
 
 

@@ -8,8 +8,6 @@ Timings themselves are not tested (STYLE: benchmarks are scripts, not timed test
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -155,16 +153,10 @@ def test_cli_bad_options_are_one_line(argv, capsys):
     assert err.startswith("error: command line: ") and err.count("\n") == 1
 
 
-def test_sweeps_wrapper_is_the_command():
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "sweeps" / "bench.py"), "--help"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert "ttavo bench" in proc.stdout and "--profile" in proc.stdout
+def test_sweeps_holds_only_configuration_files():
+    """``ttavo bench`` is the benchmark's command: no script in the data folder."""
+    files = [p for p in (ROOT / "sweeps").rglob("*") if p.is_file()]
+    assert files and all(p.suffix == ".toml" for p in files), files
 
 
 def _check_profile_weights(record):

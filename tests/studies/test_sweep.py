@@ -18,6 +18,7 @@ import pytest
 from sweep_data import ENV, ROOT, SMOKE, cli_command, cli_main, run_cli, tiny
 
 import ttavo_jax
+import ttavo_jax._version
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import load_sweep, memory_estimate
 from ttavo_jax.core.metrics import run_metrics_dict
@@ -146,7 +147,7 @@ def test_existing_output_and_config_hash_refusal(tmp_path, capsys, monkeypatch):
     )
     capsys.readouterr()
     # Another package version: the hash differs, the message names the versions.
-    monkeypatch.setattr(ttavo_jax, "__version__", "99.0.0")
+    monkeypatch.setattr(ttavo_jax._version, "__version__", "99.0.0")
     assert cli_main([str(path), "--out", str(out), "--resume", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert f"differs in: ttavo_jax {stored['sweep']['ttavo_jax']} → 99.0.0" in err

@@ -119,7 +119,8 @@ def load_spec(args: argparse.Namespace):
         load_params_file,
         parse_assignment,
     )
-    from ttavo_jax.config.scenario import BUILTIN_PREFIX, load_scenario_arg
+    from ttavo_jax.config.scenario import BUILTIN_PREFIX
+    from ttavo_jax.config.scenario_arg import load_scenario_arg
     from ttavo_jax.studies.run import trajectory_scenario
 
     name = str(args.scenario)

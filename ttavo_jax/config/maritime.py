@@ -38,7 +38,8 @@ from typing import Any, TextIO
 
 from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.scenario import dumps_scenario, parse_scenario
+from ttavo_jax.config.scenario import parse_scenario
+from ttavo_jax.config.scenario_text import dumps_scenario
 from ttavo_jax.sim.spec import DEFAULT_MAX_OBSTACLES, ScenarioSpec
 
 INSTALL = "pip install 'ttavo_jax[maritime]' (or: pip install maritime-schema)"

@@ -3,8 +3,11 @@
 A scenario file (TOML) is read with :mod:`tomllib` and validated key by key into a
 :class:`~ttavo_jax.sim.spec.ScenarioSpec` (plain Python values); every malformed file
 raises :class:`~ttavo_jax.config.kit.ConfigError`, one line
-``<file>: <key>: <message>``. :func:`dumps_scenario` writes a spec back as TOML text
-that parses to the same spec. :func:`ttavo_jax.sim.build.build` turns a spec into the
+``<file>: <key>: <message>``. :func:`~ttavo_jax.config.scenario_text.dumps_scenario`
+writes a spec back as TOML text that parses to the same spec,
+:func:`ttavo_jax.io.scenario.write_scenario` writes it to a file, and
+:func:`ttavo_jax.config.scenario_arg.load_scenario_arg` reads any scenario named on the
+command line. :func:`ttavo_jax.sim.build.build` turns a spec into the
 traced inputs of a rollout. The built-in scenarios (``builtin:NAME`` on the command
 line, :func:`builtin_scenarios`) are the scenario files in
 ``ttavo_jax/config/defaults``; :func:`paper_scenario` is ``builtin:paper``.
@@ -23,8 +26,6 @@ can be exported and rerun exactly:
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -34,10 +35,9 @@ from typing import Any
 from ttavo_jax.config import imazu, kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.params import check_param, check_params
+from ttavo_jax.config.scenario_text import OBSTACLE_KEYS, dumps_scenario
 from ttavo_jax.core.types import MODELS, PLANNERS
-from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.sim.spec import (
-    ALL_PARAM_KEYS,
     DEFAULT_MAX_OBSTACLES,
     NOISE_DEFAULTS,
     PARAM_DEFAULTS,
@@ -49,7 +49,6 @@ from ttavo_jax.sim.spec import (
 
 TOP_REQUIRED = ("scenario", "usv", "hrov")
 TOP_OPTIONAL = ("planner", "obstacle", "params", "noise")
-OBSTACLE_KEYS = ("length", "beam", "draft", "speed", "heading_deg", "position")
 TRIPLE = "a triple [x, y, z]"
 
 
@@ -232,77 +231,6 @@ def load_scenario(
 
 
 # --------------------------------------------------------------------------------------
-# Writing (by hand: the format is small).
-
-
-def toml_value(value: Any) -> str:
-    """One TOML value: booleans, integers, floats (always with a point), strings,
-    arrays; ``repr`` of a float round-trips it exactly."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"cannot write non-finite value {value}")
-        text = repr(value)
-        return text if any(c in text for c in ".en") else text + ".0"
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} to TOML")
-
-
-def dumps_scenario(spec: ScenarioSpec) -> str:
-    """The scenario as TOML text; ``parse_scenario(tomllib.loads(...))`` inverts it."""
-    v = toml_value
-    lines = [f"planner = {v(spec.planner)}", "", "[scenario]"]
-    lines += [f"duration = {v(float(spec.duration))}", f"dt = {v(float(spec.dt))}"]
-    if any(spec.current):
-        lines.append(f"current = {v([float(c) for c in spec.current])}")
-    lines += ["", "[usv]", f"position = {v(list(spec.usv_position))}"]
-    lines.append(f"model = {v(spec.model)}")
-    for key, default in USV_MODEL_DEFAULTS.items():
-        value = float(getattr(spec, key))
-        if value != default:
-            lines.append(f"{key} = {v(value)}")
-    lines += [
-        "",
-        "[hrov]",
-        f"position = {v(list(spec.hrov_position))}",
-        f"route = {v([list(w) for w in spec.route])}",
-        f"speed = {v(float(spec.hrov_speed))}",
-    ]
-    for o in spec.obstacles:
-        lines += ["", "[[obstacle]]"]
-        for key in OBSTACLE_KEYS:
-            value = getattr(o, key)
-            value = list(value) if key == "position" else float(value)
-            lines.append(f"{key} = {v(value)}")
-    seed = spec.noise_seed
-    if spec.noise_position_std or spec.noise_velocity_std or seed != 0:
-        lines += [
-            "",
-            "[noise]",
-            f"position_std = {v(float(spec.noise_position_std))}",
-            f"velocity_std = {v(float(spec.noise_velocity_std))}",
-            f"seed = {v(list(seed) if isinstance(seed, tuple) else seed)}",
-        ]
-    if spec.params:
-        lines += ["", "[params]"]
-        for key in ALL_PARAM_KEYS:  # docs/method.md §4 order
-            if key in spec.params:
-                lines.append(f"{key} = {v(spec.params[key])}")
-    return "\n".join(lines) + "\n"
-
-
-def write_scenario(spec: ScenarioSpec, path: str | os.PathLike) -> None:
-    """Write the scenario as a TOML file (atomically)."""
-    atomic_write(path, dumps_scenario(spec))
-
-
-# --------------------------------------------------------------------------------------
 # Built-in scenarios: the scenario files in ttavo_jax/config/defaults (builtin:NAME).
 
 BUILTIN_PREFIX = "builtin:"
@@ -343,8 +271,10 @@ def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> Scena
     if name not in known:
         files = [k for k in known if imazu.number(k) is None]
         raise ConfigError(
-            label, "(file)", f"no such built-in scenario (have: {', '.join(files)}, "
-            f"{imazu.names()[0]} … {imazu.names()[-1]})"
+            label,
+            "(file)",
+            f"no such built-in scenario (have: {', '.join(files)}, "
+            f"{imazu.names()[0]} … {imazu.names()[-1]})",
         )
     n = imazu.number(name)
     if n is None:
@@ -352,21 +282,6 @@ def load_builtin(name: str, max_obstacles: int = DEFAULT_MAX_OBSTACLES) -> Scena
     else:
         text = dumps_scenario(imazu.situation_spec(n))
     return parse_scenario(kit.loads_toml(text, label), label, max_obstacles)
-
-
-def load_scenario_arg(
-    name: str | os.PathLike, max_obstacles: int = DEFAULT_MAX_OBSTACLES
-) -> ScenarioSpec:
-    """A scenario named on the command line: ``builtin:NAME``, a scenario file, or
-    a maritime-schema traffic situation ``.json`` (:mod:`ttavo_jax.config.maritime`)."""
-    text = str(name)
-    if text.startswith(BUILTIN_PREFIX):
-        return load_builtin(text[len(BUILTIN_PREFIX) :], max_obstacles)
-    if text.lower().endswith(".json"):
-        from ttavo_jax.config.maritime import load_situation
-
-        return load_situation(name, max_obstacles)
-    return load_scenario(name, max_obstacles)
 
 
 def paper_scenario(planner: str = "tta-vo") -> ScenarioSpec:

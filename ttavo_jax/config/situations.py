@@ -18,7 +18,8 @@ from pathlib import Path
 
 from ttavo_jax.config import imazu
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.scenario import load_scenario, load_scenario_arg
+from ttavo_jax.config.scenario import load_scenario
+from ttavo_jax.config.scenario_arg import load_scenario_arg
 from ttavo_jax.sim.spec import ScenarioSpec
 
 IMAZU = "builtin:imazu"

@@ -44,8 +44,15 @@ MAX_COUNT = 2**31 - 1
 TOP_KEYS = ("sweep", "generator", "params", "grid")
 SWEEP_REQUIRED = ("duration", "dt")  # and scenarios, unless situations names them
 SWEEP_OPTIONAL = (
-    "scenarios", "name", "seed", "chunk_size", "capacity", "dtype", "model",
-    "avoidability", "situations",
+    "scenarios",
+    "name",
+    "seed",
+    "chunk_size",
+    "capacity",
+    "dtype",
+    "model",
+    "avoidability",
+    "situations",
 )
 
 
@@ -102,7 +109,7 @@ class Sweep:
     def canonical(self) -> dict[str, Any]:
         """Everything that determines the results (the hash input), the package
         version included: a sweep is never resumed by another version."""
-        from ttavo_jax import __version__
+        from ttavo_jax._version import __version__
 
         return {
             "format": FORMAT_VERSION,
@@ -187,7 +194,9 @@ def parse_sweep(
     run = _parse_run(ctx, kit.table(ctx, "sweep", data["sweep"]))
     gen_table = dict(kit.table(ctx, "generator", data.get("generator", {})))
     exclude = kit.boolean(
-        ctx, "generator.exclude_unavoidable", gen_table.pop("exclude_unavoidable", False)
+        ctx,
+        "generator.exclude_unavoidable",
+        gen_table.pop("exclude_unavoidable", False),
     )
     generator = parse_generator(ctx, gen_table)
     situations = _situations(ctx, run, generator)
@@ -200,8 +209,13 @@ def parse_sweep(
         if len({(p.setting | p.values)[k] for p in points}) > 1
     )
     return Sweep(
-        source=ctx, generator=generator, points=tuple(points), swept=swept,
-        exclude_unavoidable=exclude, situations=situations, **run,
+        source=ctx,
+        generator=generator,
+        points=tuple(points),
+        swept=swept,
+        exclude_unavoidable=exclude,
+        situations=situations,
+        **run,
     )
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ttavo_jax.config.scenario import dumps_scenario
+from ttavo_jax.config.scenario_text import dumps_scenario
 from ttavo_jax.core.types import Config
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.sim.build import Simulation

@@ -219,7 +219,7 @@ def run_paper(
     Returns:
         The ``summary.json`` contents, plus ``table`` (the ``table.md`` text).
     """
-    from ttavo_jax.config.scenario import dumps_scenario
+    from ttavo_jax.config.scenario_text import dumps_scenario
     from ttavo_jax.io.trajectory import params_record
     from ttavo_jax.runtime import provenance
 

@@ -39,7 +39,7 @@ import jax
 import numpy as np
 
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.config.scenario import dumps_scenario
+from ttavo_jax.config.scenario_text import dumps_scenario
 from ttavo_jax.config.sweep import Sweep, check_memory
 from ttavo_jax.core.metrics import run_metrics_dict
 from ttavo_jax.core.types import Config, Params
@@ -49,30 +49,13 @@ from ttavo_jax.sim.rollout import rollout_batch, windowed
 from ttavo_jax.studies.sweep import chunks as store
 from ttavo_jax.studies.sweep import report
 from ttavo_jax.studies.sweep.outputs import write_results
+from ttavo_jax.studies.sweep.result import SweepResult
 
 # Traces of the chunk function per static combination, and its compilations per
 # (static combination, device): one trace per combination and one executable per
 # device that runs its chunks, whatever the chunk count (tests count both).
 TRACE_COUNTS: collections.Counter = collections.Counter()
 COMPILE_COUNTS: collections.Counter = collections.Counter()
-
-
-@dataclasses.dataclass
-class SweepResult:
-    """Per-run metrics, (P, S) each, the generated scenarios and the session record.
-
-    Attributes:
-        sweep: the sweep that was run.
-        metrics: metric name → (n_points, n_scenarios) array.
-        scenarios, info: host pytrees (Scenario, EncounterInfo) with a leading S axis.
-        timing: this session's ``timing.json`` record (provenance included).
-    """
-
-    sweep: Sweep
-    metrics: dict[str, np.ndarray]
-    scenarios: Any
-    info: Any
-    timing: dict[str, Any]
 
 
 def x64(sweep: Sweep):

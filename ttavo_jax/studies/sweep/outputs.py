@@ -8,7 +8,6 @@ import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,10 +15,8 @@ from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.io.results import csv_text, json_text, npz_bytes, write_json
 from ttavo_jax.runtime import provenance
 from ttavo_jax.studies.sweep import report, statistics
+from ttavo_jax.studies.sweep.result import SweepResult
 from ttavo_jax.studies.sweep.table import report_inputs, results_columns, scenario_table
-
-if TYPE_CHECKING:
-    from ttavo_jax.studies.sweep.engine import SweepResult
 
 
 def results_arrays(result: SweepResult, extra: Mapping[str, np.ndarray]) -> dict:

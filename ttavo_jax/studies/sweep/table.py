@@ -10,7 +10,7 @@ extra per-encounter columns another study adds (:func:`results_columns`'s ``extr
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -19,10 +19,8 @@ from ttavo_jax.config.sweep import Sweep
 from ttavo_jax.core.types import PARAM_KEYS, RH_PARAM_KEYS
 from ttavo_jax.io.results import format_cell
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
+from ttavo_jax.studies.sweep.result import SweepResult
 from ttavo_jax.studies.sweep.statistics import ReportInputs
-
-if TYPE_CHECKING:
-    from ttavo_jax.studies.sweep.engine import SweepResult
 
 # Traced parameter columns are prefixed: ``tether_length_max`` is both a parameter
 # (L_max) and a metric (the largest L reached).

@@ -53,6 +53,7 @@ from ttavo_jax.studies.tune.files import (
     save_progress,
     write_outputs,
 )
+from ttavo_jax.studies.tune.result import TuneResult
 
 
 def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
@@ -159,20 +160,6 @@ def _size(tree: Any) -> int:
 def rounded(x: float, digits: int = 6) -> float:
     """``x`` to ``digits`` significant digits (what params.toml holds)."""
     return float(f"{x:.{digits}g}")
-
-
-@dataclasses.dataclass
-class TuneResult:
-    """What a tuning run produced."""
-
-    config: TuneConfig
-    log: list[dict[str, Any]]
-    start: dict[str, float]  # tuned keys at the start
-    tuned: dict[str, float]  # tuned keys, chosen iterate (rounded as written)
-    chosen_iteration: int
-    evaluation: dict[str, Any]
-    timing: dict[str, float]  # s
-    provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------

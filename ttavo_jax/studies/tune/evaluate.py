@@ -8,7 +8,7 @@ tuned), and pairs the two; :func:`evaluation_table` is its Markdown table.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -19,9 +19,7 @@ from ttavo_jax.core.types import Params
 from ttavo_jax.sim.rollout import windowed
 from ttavo_jax.studies.sweep.engine import chunk_function
 from ttavo_jax.studies.sweep.statistics import mcnemar_exact, wilson_interval
-
-if TYPE_CHECKING:
-    from ttavo_jax.studies.tune.engine import TuneResult
+from ttavo_jax.studies.tune.result import TuneResult
 
 # Short names of the tuned keys in tables and progress lines (the paper's symbols).
 SHORT_NAMES = {

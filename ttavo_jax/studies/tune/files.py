@@ -23,7 +23,7 @@ import os
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -35,9 +35,7 @@ from ttavo_jax.config.tune import TuneConfig, parse_tune, toml_value
 from ttavo_jax.core import soft_rollout
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.studies.tune.evaluate import evaluation_table
-
-if TYPE_CHECKING:
-    from ttavo_jax.studies.tune.engine import TuneResult
+from ttavo_jax.studies.tune.result import TuneResult
 
 OUTPUT_FILES = (
     "tune.toml",
