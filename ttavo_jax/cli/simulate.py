@@ -124,7 +124,8 @@ def load_spec(args: argparse.Namespace):
         load_params_file,
         parse_assignment,
     )
-    from ttavo_jax.config.scenario import BUILTIN_PREFIX, load_scenario_arg
+    from ttavo_jax.config.scenario import BUILTIN_PREFIX
+    from ttavo_jax.config.scenario_arg import load_scenario_arg
     from ttavo_jax.studies.run import trajectory_scenario
 
     name = str(args.scenario)
@@ -193,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
     with reported_as(out, "--out"):
         save_trajectory(out, arrays)
     if plot is not None:
-        from ttavo_jax.studies.figures_run import run_figure
+        from ttavo_jax.studies.figures import run_figure
 
         fig = run_figure(
             arrays, title=f"{Path(str(args.scenario)).name}, {spec.planner}"

@@ -46,14 +46,15 @@ from ttavo_jax.planners.tta_vo import soft
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.studies.tune_eval import evaluate, evaluation_table, short_name
-from ttavo_jax.studies.tune_files import (
+from ttavo_jax.studies.tune.evaluate import evaluate, evaluation_table, short_name
+from ttavo_jax.studies.tune.files import (
     TrainState,
     load_checkpoint,
     prepare_output,
     save_progress,
     write_outputs,
 )
+from ttavo_jax.studies.tune.result import TuneResult
 
 
 def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
@@ -97,7 +98,7 @@ def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray
     ``cfg.encounters`` is ``"all"``."""
     if cfg.encounters == "all" or n == 0:
         return None
-    from ttavo_jax.studies.avoid_batch import classify_batch
+    from ttavo_jax.studies.avoid.batch import classify_batch
 
     scenarios, _ = encounter_batch(cfg, seed, n, dtype)
     data = classify_batch(
@@ -107,8 +108,11 @@ def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray
     if not keep.any():
         from ttavo_jax.config.kit import ConfigError
 
-        raise ConfigError(cfg.source, "tune.encounters",
-                          f"none of the {n} encounters of seed {seed} is avoidable")
+        raise ConfigError(
+            cfg.source,
+            "tune.encounters",
+            f"none of the {n} encounters of seed {seed} is avoidable",
+        )
     return keep
 
 
@@ -157,20 +161,6 @@ def _size(tree: Any) -> int:
 def rounded(x: float, digits: int = 6) -> float:
     """``x`` to ``digits`` significant digits (what params.toml holds)."""
     return float(f"{x:.{digits}g}")
-
-
-@dataclasses.dataclass
-class TuneResult:
-    """What a tuning run produced."""
-
-    config: TuneConfig
-    log: list[dict[str, Any]]
-    start: dict[str, float]  # tuned keys at the start
-    tuned: dict[str, float]  # tuned keys, chosen iterate (rounded as written)
-    chosen_iteration: int
-    evaluation: dict[str, Any]
-    timing: dict[str, float]  # s
-    provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------
@@ -282,7 +272,10 @@ def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
     raw = jnp.asarray([t.raw0() for t in transforms], dtype)
     optimizer = make_optimizer(cfg)
     train, _ = encounter_batch(
-        cfg, cfg.seed, cfg.train_scenarios, dtype,
+        cfg,
+        cfg.seed,
+        cfg.train_scenarios,
+        dtype,
         keep=avoidable_mask(cfg, cfg.seed, cfg.train_scenarios, dtype),
     )
     if _size(train) < cfg.batch_size:
@@ -290,9 +283,13 @@ def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
     val = None
     if cfg.validation_scenarios:
         val, _ = encounter_batch(
-            cfg, cfg.validation_seed, cfg.validation_scenarios, dtype,
-            keep=avoidable_mask(cfg, cfg.validation_seed, cfg.validation_scenarios,
-                                dtype),
+            cfg,
+            cfg.validation_seed,
+            cfg.validation_scenarios,
+            dtype,
+            keep=avoidable_mask(
+                cfg, cfg.validation_seed, cfg.validation_scenarios, dtype
+            ),
         )
     task = _Task(
         cfg=cfg,
