@@ -50,7 +50,7 @@ from ttavo_jax.sim.spec import (
 )
 
 TOP_REQUIRED = ("scenario", "usv", "hrov")
-TOP_OPTIONAL = ("planner", "obstacle", "params", "noise")
+TOP_OPTIONAL = ("planner", "obstacle", "params", "planner_params", "noise")
 TRIPLE = "a triple [x, y, z]"
 
 

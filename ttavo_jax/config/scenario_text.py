@@ -76,4 +76,8 @@ def dumps_scenario(spec: ScenarioSpec) -> str:
         for key in ALL_PARAM_KEYS:  # docs/method.md §4 order
             if key in spec.params:
                 lines.append(f"{key} = {v(spec.params[key])}")
+    if spec.planner_params:
+        lines += ["", "[planner_params]"]
+        for key, value in spec.planner_params.items():
+            lines.append(f"{key} = {v(value)}")
     return "\n".join(lines) + "\n"

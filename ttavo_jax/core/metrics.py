@@ -199,6 +199,8 @@ def run_metrics_dict(m: RunMetrics) -> dict[str, jax.Array]:
         "hull_clearance_min": m.hull_clearance_min,
         "tracking_error_mean": m.tracking_error_mean,
         "tracking_error_max": m.tracking_error_max,
+        "limit_violations": m.limit_violations,
+        "planner_error_step": m.planner_error_step,
     }
     for i in range(m.d_bd_min.shape[-1]):
         out[f"d_bd_min_{i + 1}"] = m.d_bd_min[..., i]

@@ -56,6 +56,8 @@ def params_record(spec: ScenarioSpec) -> dict[str, Any]:
         yaw_rate_max=spec.yaw_rate_max,
         current=list(spec.current),
     )
+    if spec.planner_params:
+        record["planner_params"] = dict(spec.planner_params)
     return record
 
 

@@ -44,6 +44,12 @@ def metrics_summary(metrics: Any, n_obstacles: int) -> dict[str, Any]:
     d_bd_min = min(per) if per else None
     m_tet_min = float(metrics.m_tet_min)
     hull = float(metrics.hull_clearance_min) if n_obstacles else None
+    error = int(getattr(metrics, "planner_error_step", -1))
+    checks = {}  # only when the simulator had to step in (docs/planners.md)
+    if error >= 0:
+        checks["planner_error_step"] = error
+    if int(getattr(metrics, "limit_violations", 0)) > 0:
+        checks["limit_violations"] = int(metrics.limit_violations)
     return {
         "d_bd_min_per_obstacle": per,
         "d_bd_min": d_bd_min,
@@ -55,7 +61,10 @@ def metrics_summary(metrics: Any, n_obstacles: int) -> dict[str, Any]:
         "tracking_error_mean": float(metrics.tracking_error_mean),
         "tracking_error_max": float(metrics.tracking_error_max),
         "steps": int(metrics.steps),
-        "safe": bool((d_bd_min is None or d_bd_min > 0) and m_tet_min > 0),
+        "safe": bool(
+            (d_bd_min is None or d_bd_min > 0) and m_tet_min > 0 and error < 0
+        ),
+        **checks,
     }
 
 

@@ -83,6 +83,8 @@ class ReportInputs:
             for report sections that read them.
         provenance: :func:`ttavo_jax.runtime.provenance` of the session that wrote
             the report (its footer), or None.
+        checks: the simulator's checks, (P, S) ``planner_error`` (first step with a
+            non-finite command, −1 none) and ``limit_violations``, or None.
     """
 
     name: str
@@ -103,6 +105,7 @@ class ReportInputs:
     critical_type: np.ndarray
     n_vessels: np.ndarray
     source: str = ""
+    checks: dict[str, np.ndarray] | None = None
     extra: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     provenance: dict[str, Any] | None = None
 

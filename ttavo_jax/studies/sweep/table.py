@@ -18,6 +18,8 @@ from ttavo_jax.config.grid import SETTING_KEYS, format_value
 from ttavo_jax.config.sweep import Sweep
 from ttavo_jax.core.types import PARAM_KEYS, RH_PARAM_KEYS
 from ttavo_jax.io.results import format_cell
+from ttavo_jax.planners.registry import BUILTIN
+from ttavo_jax.planners.registry import load as load_planner
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
 from ttavo_jax.studies.sweep.result import SweepResult
 from ttavo_jax.studies.sweep.statistics import ReportInputs
@@ -127,13 +129,19 @@ def results_columns(
     failure = failure_mode(m["d_bd_min"], m["m_tet_min"])
     extra_text = _extra_cells(extra or {}, len(sweep.points), sweep.scenarios, digits)
     param_keys = csv_param_keys(sweep)
+    own_keys = planner_param_keys(sweep)
+    checks = _extra_cells(
+        checks_columns(sweep, m), len(sweep.points), sweep.scenarios, digits
+    )
     header = (
         ["point", "label", *SETTING_KEYS]
         + list(scen_cols)
         + list(METRIC_COLUMNS)
         + [f"d_bd_min_{i + 1}" for i in range(n_slots)]
         + ["critical_vessel", "critical_type", "failure"]
+        + list(checks)
         + [PARAM_COLUMN_PREFIX + k for k in param_keys]
+        + [PARAM_COLUMN_PREFIX + k for k in own_keys]
         + list(extra_text)
     )
     scen_text = [[format_cell(v, digits) for v in col] for col in scen_cols.values()]
@@ -142,6 +150,8 @@ def results_columns(
         setting = point.setting
         head = [str(j), point.label] + [_setting_text(setting[k]) for k in SETTING_KEYS]
         tail = [repr(v) for k, v in point.traced if k in param_keys]
+        own = dict(point.planner_params)
+        tail += [repr(own[k]) if k in own else "" for k in own_keys]
         for s in range(sweep.scenarios):
             n_active = int(result.info.n_vessels[s])
             per = [
@@ -157,6 +167,7 @@ def results_columns(
                 + [format_cell(m[k][j, s], digits) for k in METRIC_COLUMNS]
                 + per
                 + [str(cv), ENCOUNTER_TYPES[vt[s, cv - 1]], str(failure[j, s])]
+                + [cells[j][s] for cells in checks.values()]
                 + tail
                 + [cells[j][s] for cells in extra_text.values()]
             )
@@ -164,10 +175,34 @@ def results_columns(
 
 
 def csv_param_keys(sweep: Any) -> list[str]:
-    """The traced keys with a ``param_`` column: all, except the rh-search planner's
-    own (:data:`RH_PARAM_KEYS`) when no point uses that planner (docs/files.md)."""
-    rh = any(p.setting["planner"] == "rh-search" for p in sweep.points)
+    """The traced keys with a ``param_`` column: all, except the rh-search keys
+    (:data:`RH_PARAM_KEYS`) when no point's planner reads them (docs/files.md)."""
+    reads = {k for p in sweep.points for k in load_planner(p.setting["planner"]).reads}
+    rh = bool(reads & set(RH_PARAM_KEYS))
     return [k for k in PARAM_KEYS if rh or k not in RH_PARAM_KEYS]
+
+
+def planner_param_keys(sweep: Any) -> list[str]:
+    """The plug-in planners' own parameters that some point sets (sorted)."""
+    return sorted({k for p in sweep.points for k, _ in p.planner_params})
+
+
+def checks_columns(sweep: Any, m: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``planner_error`` (first step with a non-finite command, '' if none) and
+    ``limit_violations`` (steps whose command was clipped), as (P, S) columns, when a
+    point's planner is a plug-in or some run has either (docs/planners.md); else {}."""
+    errors = np.asarray(m.get("planner_error_step", -1))
+    limits = np.asarray(m.get("limit_violations", 0))
+    plug_in = any(p.setting["planner"] not in BUILTIN for p in sweep.points)
+    if not (plug_in or np.any(errors >= 0) or np.any(limits > 0)):
+        return {}
+    shape = (len(sweep.points), sweep.scenarios)
+    errors = np.broadcast_to(errors, shape)
+    text = np.where(errors >= 0, errors.astype(str), "")
+    return {
+        "planner_error": text,
+        "limit_violations": np.broadcast_to(limits, shape).astype(int),
+    }
 
 
 def _setting_text(value: Any) -> str:
@@ -209,4 +244,8 @@ def report_inputs(
         source=sweep.source,
         extra={k: np.asarray(v) for k, v in (extra or {}).items()},
         provenance=dict(provenance) if provenance else None,
+        checks={
+            "planner_error": np.asarray(m.get("planner_error_step", -1)),
+            "limit_violations": np.asarray(m.get("limit_violations", 0)),
+        },
     )
