@@ -37,7 +37,7 @@ def load_scenario(
         ``scenario``, ``n_steps``, ``model``, ``n_obstacles``.
     """
     from ttavo_jax.config.params import apply_overrides
-    from ttavo_jax.config.scenario import load_scenario_arg
+    from ttavo_jax.config.scenario_arg import load_scenario_arg
     from ttavo_jax.sim.build import build
 
     spec = load_scenario_arg(source)
@@ -52,7 +52,7 @@ def simulate(sim: Simulation, record: bool = True) -> tuple[Any, dict[str, Any]]
     import jax
 
     from ttavo_jax.sim.rollout import rollout
-    from ttavo_jax.studies.run import metrics_summary
+    from ttavo_jax.studies.run.simulate import metrics_summary
 
     traj, metrics = rollout(
         sim.config, sim.params, sim.scenario, sim.n_steps, sim.model, record
