@@ -124,7 +124,9 @@ def _degenerate_observations(params, scenario):
     )
     empty = dataclasses.replace(
         base,
-        obstacles=dataclasses.replace(obstacles, active=jnp.zeros_like(obstacles.active)),
+        obstacles=dataclasses.replace(
+            obstacles, active=jnp.zeros_like(obstacles.active)
+        ),
     )
     return {"over the HROV": over, "taut": taut, "on top": on_top, "no vessel": empty}
 
@@ -155,7 +157,9 @@ def _lying(reference: str) -> Planner:
 
         def step(params, obs, state, dt):
             cmd, nxt = planner.step(params, obs, state, dt)
-            diag = dict(cmd.diagnostics or {}, r_disc=jnp.zeros_like(obs.obstacles.draft))
+            diag = dict(
+                cmd.diagnostics or {}, r_disc=jnp.zeros_like(obs.obstacles.draft)
+            )
             return dataclasses.replace(cmd, diagnostics=diag), nxt
 
         return Planner("liar", planner.init, step)
@@ -186,7 +190,9 @@ def test_bad_commands_are_counted_clipped_and_invalidate_runs():
     _, _, traj, m = _run(f"{__file__}:BROKEN", 60)
     np.testing.assert_array_equal(m.planner_error_step, 20)
     assert not np.any(m.safe)
-    assert np.all(traj.command_finite[:, :20]) and not np.any(traj.command_finite[:, 20:])
+    assert np.all(traj.command_finite[:, :20]) and not np.any(
+        traj.command_finite[:, 20:]
+    )
     np.testing.assert_array_equal(traj.u_cmd[:, 20:], 0.0)
 
 

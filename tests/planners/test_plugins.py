@@ -77,7 +77,9 @@ def test_bad_plugin_one_line_error(case, tmp_path, capsys, monkeypatch):
     out = tmp_path / "run.npz"
     monkeypatch.chdir(tmp_path)
     reference = f"{case}.py:{attr}"
-    code = main(["simulate", "builtin:paper", "--planner", reference, "--out", str(out)])
+    code = main(
+        ["simulate", "builtin:paper", "--planner", reference, "--out", str(out)]
+    )
     err = capsys.readouterr().err
     assert code == 2
     lines = err.strip().splitlines()

@@ -21,6 +21,14 @@ def register(subparsers) -> None:
         metavar="DIR",
         help="output directory (default: paper_out)",
     )
+    p.add_argument(
+        "--planner",
+        action="append",
+        default=[],
+        metavar="P",
+        help="also run this planner on the paper scenario (a name, "
+        "package.module:object or path/to/file.py:object); repeatable",
+    )
     p.add_argument("--x64", action="store_true", help="compute in float64")
     p.set_defaults(run=run)
 
@@ -29,8 +37,16 @@ def run(args: argparse.Namespace) -> int:
     """Run ``ttavo paper``; ConfigError if ``--out`` cannot be written."""
     from ttavo_jax.studies.run import run_paper
 
+    from ttavo_jax.config.planner_ref import planner_reference
+
+    planners = tuple(
+        planner_reference("command line", "--planner", p) for p in args.planner
+    )
     summary = run_paper(
-        args.out, x64=args.x64, log=lambda line: print(line, flush=True)
+        args.out,
+        x64=args.x64,
+        log=lambda line: print(line, flush=True),
+        planners=planners,
     )
     print()
     print(summary["table"])

@@ -51,21 +51,32 @@ PAPER_FIGURES: dict[str, dict[str, Any]] = {
 RUN_NAMES = ("basic-vo", "planar-vo", "tta-vo", "tta-vo+ext")
 
 
-def paper_runs() -> dict[str, Any]:
-    """The four runs of the paper experiment: name → ScenarioSpec."""
+def paper_runs(planners: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The four runs of the paper experiment, then one per extra planner reference
+    (``ttavo paper --planner P``): name → ScenarioSpec."""
     from ttavo_jax.config.scenario import paper_scenario
 
-    return {
+    runs = {
         "basic-vo": paper_scenario("basic-vo"),
         "planar-vo": paper_scenario("planar-vo"),
         "tta-vo": paper_scenario("tta-vo"),
         "tta-vo+ext": paper_scenario("tta-vo").replace(params=dict(PAPER_EXTENSIONS)),
     }
+    for reference in planners:
+        runs.setdefault(reference, paper_scenario(reference))
+    return runs
+
+
+def file_stem(name: str) -> str:
+    """A run name as a file-name part: ``tta-vo_ext`` for ``tta-vo+ext``, and any
+    character of a planner reference other than letters, digits, ``-`` and ``.``
+    replaced by ``_``."""
+    return "".join(c if c.isalnum() or c in "-." else "_" for c in name)
 
 
 def trajectory_file(name: str) -> str:
     """File name of a run's trajectory: ``traj_tta-vo_ext.npz`` for ``tta-vo+ext``."""
-    return f"traj_{name.replace('+', '_')}.npz"
+    return f"traj_{file_stem(name)}.npz"
 
 
 def format_paper_table(results: Mapping[str, Mapping[str, Any]]) -> str:
@@ -97,6 +108,9 @@ def format_paper_table(results: Mapping[str, Mapping[str, Any]]) -> str:
         lines.append(row(f"ours {name}", results[name]))
     if "tta-vo+ext" in results:
         lines.append(row("ours tta-vo + all §3 extensions", results["tta-vo+ext"]))
+    for name in results:
+        if name not in RUN_NAMES:  # ttavo paper --planner P
+            lines.append(row(f"`{name}`", results[name]))
     return "\n".join(lines)
 
 
@@ -111,7 +125,14 @@ def paper_figures(trajectories: Mapping[str, Mapping[str, Any]]) -> dict[str, An
     traj = trajectories
     paper_d_bd = PAPER_FIGURES["tta-vo"]["d_bd_min_per_obstacle"]
     ext_title = "tta-vo + all docs/method.md §3 extensions"
-    return {
+    extra = {
+        f"fig5b_trajectories_{file_stem(name)}.png": fr.trajectory_figure(
+            traj[name], title=f"{name}, every 10 s"
+        )
+        for name in traj
+        if name not in RUN_NAMES
+    }
+    return extra | {
         "fig5b_trajectories_tta-vo.png": fr.trajectory_figure(
             traj["tta-vo"], title="tta-vo (paper configuration), every 10 s"
         ),
@@ -208,6 +229,7 @@ def run_paper(
     out_dir: str | os.PathLike,
     x64: bool = False,
     log: Callable[[str], None] | None = None,
+    planners: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Run the paper experiment and write everything into ``out_dir``.
 
@@ -215,6 +237,8 @@ def run_paper(
         out_dir: output folder (created; ConfigError if it cannot be written).
         x64: compute in float64.
         log: called with one progress line per finished run.
+        planners: more planner references, each run on the paper scenario beside
+            the four runs (a table row and a trajectory figure each).
 
     Returns:
         The ``summary.json`` contents, plus ``table`` (the ``table.md`` text).
@@ -224,7 +248,7 @@ def run_paper(
     from ttavo_jax.runtime import provenance
 
     out = prepare_output_dir(out_dir)
-    runs = paper_runs()
+    runs = paper_runs(tuple(planners))
     trajectories, results = simulate_runs(runs, out, x64=x64, log=log)
     figures = paper_figures(trajectories)
     for filename, fig in figures.items():
