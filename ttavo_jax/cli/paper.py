@@ -35,9 +35,8 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``ttavo paper``; ConfigError if ``--out`` cannot be written."""
-    from ttavo_jax.studies.run import run_paper
-
     from ttavo_jax.config.planner_ref import planner_reference
+    from ttavo_jax.studies.run import run_paper
 
     planners = tuple(
         planner_reference("command line", "--planner", p) for p in args.planner
