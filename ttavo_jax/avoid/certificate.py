@@ -35,10 +35,10 @@ from ttavo_jax.core.metrics import METRIC_ITERATIONS, step_metrics
 from ttavo_jax.core.planner import tether_radius
 from ttavo_jax.core.types import Config, Observation, Params, Scenario
 from ttavo_jax.core.vehicles import (
-    UsvState,
     first_route_direction,
     hrov_at,
     obstacles_at,
+    usv_at_rest,
     usv_step,
 )
 
@@ -107,12 +107,7 @@ def fly(
     dt = scenario.dt
     route_dir = first_route_direction(scenario)
     dtype = scenario.usv_position.dtype
-    usv0 = UsvState(
-        scenario.usv_position,
-        jnp.zeros(2, dtype),
-        jnp.arctan2(route_dir[1], route_dir[0]),
-        jnp.zeros((), dtype),
-    )
+    usv0 = usv_at_rest(scenario.usv_position, jnp.arctan2(route_dir[1], route_dir[0]))
 
     def step(usv, k):
         t = k.astype(dtype) * dt
@@ -184,7 +179,13 @@ def score(
         dxy = safe_norm(ref.p_hrov[k, :2] - ref.p_usv[k, :2])
         iters = METRIC_ITERATIONS if iterations is None else iterations
         m = step_metrics(
-            ref.p_usv[k, :2], true_obs, r, params.hull_radius, ref.L_tet[k], d3, dxy,
+            ref.p_usv[k, :2],
+            true_obs,
+            r,
+            params.hull_radius,
+            ref.L_tet[k],
+            d3,
+            dxy,
             iters,
         )
         return m.d_bd, m.m_tet, r

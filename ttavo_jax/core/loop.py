@@ -40,6 +40,7 @@ from ttavo_jax.core.vehicles import (
     first_route_direction,
     hrov_at,
     obstacles_at,
+    usv_at_rest,
     usv_step,
 )
 
@@ -78,11 +79,8 @@ class LoopStep:
 def initial_state(params: Params, scenario: Scenario) -> tuple[UsvState, PlannerMemory]:
     """USV at rest heading along the route; planner memory per docs/method.md §4."""
     route_dir = first_route_direction(scenario)
-    dtype = scenario.usv_position.dtype
     heading = jnp.arctan2(route_dir[1], route_dir[0])
-    usv = UsvState(
-        scenario.usv_position, jnp.zeros(2, dtype), heading, jnp.zeros((), dtype)
-    )
+    usv = usv_at_rest(scenario.usv_position, heading)
     return usv, PlannerMemory.initial(params, route_dir)
 
 

@@ -298,7 +298,7 @@ class PlanOutput:
     window_overflow: jax.Array
 
 
-MODELS = ("kinematic", "first-order")
+MODELS = ("kinematic", "first-order", "3dof")
 
 
 @jax.tree_util.register_dataclass

@@ -11,8 +11,10 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from ttavo_jax.core import autopilot
 from ttavo_jax.core.geometry import safe_norm, unit, wrap
 from ttavo_jax.core.types import Obstacles, Scenario
+from ttavo_jax.core.usv3dof import Dof3State, rk4
 
 
 @jax.tree_util.register_dataclass
@@ -24,13 +26,59 @@ class UsvState:
         position: (3,) m.
         velocity: (2,) m/s, horizontal ground velocity.
         heading: () rad (first-order model; the kinematic model tracks ψ_cmd).
-        surge: () m/s, water-relative surge speed (first-order model).
+        surge: () m/s, water-relative surge speed (first-order and 3-DOF models).
+        dof3: the ``3dof`` model's body velocities, propeller and autopilot states
+            (:class:`~ttavo_jax.core.usv3dof.Dof3State`); zeros, and left as they are,
+            for the other models.
     """
 
     position: jax.Array
     velocity: jax.Array
     heading: jax.Array
     surge: jax.Array
+    dof3: Dof3State
+
+
+# Integration sub-steps of the 3-DOF model per Δt (RK4 each, the autopilot sampled at
+# each): h = Δt/2 = 0.05 s at the default Δt (docs/method.md §5 "The 3-DOF model").
+DOF3_SUBSTEPS = 2
+
+
+def usv_at_rest(position: jax.Array, heading: jax.Array) -> UsvState:
+    """USV at rest at ``position`` (3,) m heading ``heading`` () rad (every model)."""
+    dtype = position.dtype
+    z = jnp.zeros((), dtype)
+    return UsvState(position, jnp.zeros(2, dtype), heading, z, Dof3State.zeros(dtype))
+
+
+def _dof3_step(state: UsvState, speed_cmd, heading_cmd, scenario: Scenario) -> UsvState:
+    """Advance the 3-DOF model + autopilot by Δt in DOF3_SUBSTEPS RK4 sub-steps."""
+    d = state.dof3
+    h = scenario.dt / DOF3_SUBSTEPS
+    dtype = state.position.dtype
+    speed_cmd = jnp.asarray(speed_cmd, dtype)
+    heading_cmd = jnp.asarray(heading_cmd, dtype)
+    y = jnp.concatenate([state.position[:2], state.heading[None], d.nu, d.shaft])
+    psi_d, r_d = state.heading + d.heading_offset, d.yaw_rate_ref
+    s_int, h_int, u_d = d.speed_integral, d.heading_integral, d.speed_ref
+    for _ in range(DOF3_SUBSTEPS):
+        ref, psi_d, r_d = autopilot.reference_step(
+            psi_d, r_d, heading_cmd, scenario.yaw_rate_max, h
+        )
+        speed_ref, u_d = autopilot.speed_reference_step(u_d, speed_cmd, h)
+        cmd = autopilot.control(y[3:6], y[2], ref, speed_ref, s_int, h_int, h)
+        s_int, h_int = cmd.speed_integral, cmd.heading_integral
+        y = rk4(y, cmd.shaft, scenario.current, h)
+    heading = wrap(y[2])
+    nu = y[3:6]
+    c, s = jnp.cos(heading), jnp.sin(heading)
+    velocity = (
+        jnp.stack([c * nu[0] - s * nu[1], s * nu[0] + c * nu[1]]) + scenario.current
+    )
+    position = jnp.concatenate([y[:2], state.position[2:]])
+    offset = wrap(psi_d - heading)
+    dof3 = Dof3State(nu, y[6:8], s_int, h_int, offset, r_d, u_d)
+    return UsvState(position, velocity, heading, nu[0], dof3)
 
 
 def usv_step(
@@ -46,8 +94,12 @@ def usv_step(
     ``first-order``: u̇ = (u_cmd − u)/T_u; ψ̇ = sat_{±r_max}(wrap(ψ_cmd − ψ)/T_ψ);
     velocity u·(cos ψ, sin ψ) + current. Both integrate with explicit Euler, the
     position with the velocity after the update.
+    ``3dof``: the Otter-class maneuvering model under its autopilot
+    (:func:`_dof3_step`, docs/method.md §5).
     """
     dt = scenario.dt
+    if model == "3dof":
+        return _dof3_step(state, speed_cmd, heading_cmd, scenario)
     if model == "kinematic":
         surge = jnp.asarray(speed_cmd, state.surge.dtype)
         heading = jnp.asarray(heading_cmd, state.heading.dtype)
@@ -64,7 +116,7 @@ def usv_step(
     position = state.position + dt * jnp.concatenate(
         [velocity, jnp.zeros(1, velocity.dtype)]
     )
-    return UsvState(position, velocity, heading, surge)
+    return UsvState(position, velocity, heading, surge, state.dof3)
 
 
 def route_geometry(scenario: Scenario) -> tuple[jax.Array, jax.Array, jax.Array]:
