@@ -34,6 +34,7 @@ import numpy as np
 
 from ttavo_jax.core.geometry import ellipse_foot, obstacle_semi_axes, safe_sqrt, to_body
 from ttavo_jax.core.types import Params, Scenario
+from ttavo_jax.core.usv3dof import SPEED_BOUND as SPEED_BOUND_3DOF
 from ttavo_jax.core.vehicles import hrov_at, obstacles_at
 
 ARGUMENTS = ("none", "single-time", "propagated")
@@ -113,11 +114,15 @@ def speed_bound(scenario: Scenario, params: Params, model: str) -> jax.Array:
 
     ``kinematic``: u_max. ``first-order``: u_{k+1} = (1 − α)u_k + α·u_cmd with
     α = Δt/T_u and u_0 = 0, so |u| ≤ u_max for α ≤ 1, ≤ α·u_max/(2 − α) for
-    1 < α < 2, and unbounded (inf: no proof) for α ≥ 2.
+    1 < α < 2, and unbounded (inf: no proof) for α ≥ 2. ``3dof``: the model's own
+    bound from its thrust limits, damping and mass (``usv3dof.speed_bound``, about
+    3.15 m/s, whatever the commands; docs/avoidability.md).
     """
     u_max = jnp.asarray(params.speed_max)
     if model == "kinematic":
         return u_max
+    if model == "3dof":
+        return jnp.full_like(u_max, SPEED_BOUND_3DOF)
     if model != "first-order":
         raise ValueError(f"unknown USV model {model!r}")
     alpha = scenario.dt / scenario.surge_time_constant
