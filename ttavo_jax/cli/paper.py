@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ttavo_jax.core.types import MODELS
+
 
 def register(subparsers) -> None:
     """Add ``paper`` to the ``ttavo`` parser tree."""
@@ -22,6 +24,12 @@ def register(subparsers) -> None:
         help="output directory (default: paper_out)",
     )
     p.add_argument("--x64", action="store_true", help="compute in float64")
+    p.add_argument(
+        "--model",
+        choices=MODELS,
+        default=None,
+        help="USV model of every run (default: the paper scenario's, kinematic)",
+    )
     p.set_defaults(run=run)
 
 
@@ -30,7 +38,10 @@ def run(args: argparse.Namespace) -> int:
     from ttavo_jax.studies.paper import run_paper
 
     summary = run_paper(
-        args.out, x64=args.x64, log=lambda line: print(line, flush=True)
+        args.out,
+        x64=args.x64,
+        log=lambda line: print(line, flush=True),
+        model=args.model,
     )
     print()
     print(summary["table"])

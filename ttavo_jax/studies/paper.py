@@ -51,16 +51,22 @@ PAPER_FIGURES: dict[str, dict[str, Any]] = {
 RUN_NAMES = ("basic-vo", "planar-vo", "tta-vo", "tta-vo+ext")
 
 
-def paper_runs() -> dict[str, Any]:
-    """The four runs of the paper experiment: name → ScenarioSpec."""
+def paper_runs(model: str | None = None) -> dict[str, Any]:
+    """The four runs of the paper experiment: name → ScenarioSpec.
+
+    ``model``: the USV model of every run (None: the paper scenario's, kinematic).
+    """
     from ttavo_jax.config.scenario import paper_scenario
 
-    return {
+    runs = {
         "basic-vo": paper_scenario("basic-vo"),
         "planar-vo": paper_scenario("planar-vo"),
         "tta-vo": paper_scenario("tta-vo"),
         "tta-vo+ext": paper_scenario("tta-vo").replace(params=dict(PAPER_EXTENSIONS)),
     }
+    if model is None:
+        return runs
+    return {name: spec.replace(model=model) for name, spec in runs.items()}
 
 
 def trajectory_file(name: str) -> str:
@@ -208,12 +214,14 @@ def run_paper(
     out_dir: str | os.PathLike,
     x64: bool = False,
     log: Callable[[str], None] | None = None,
+    model: str | None = None,
 ) -> dict[str, Any]:
     """Run the paper experiment and write everything into ``out_dir``.
 
     Args:
         out_dir: output folder (created; ConfigError if it cannot be written).
         x64: compute in float64.
+        model: USV model of every run (None: kinematic, the paper scenario's).
         log: called with one progress line per finished run.
 
     Returns:
@@ -224,7 +232,7 @@ def run_paper(
     from ttavo_jax.runtime import provenance
 
     out = prepare_output_dir(out_dir)
-    runs = paper_runs()
+    runs = paper_runs(model)
     trajectories, results = simulate_runs(runs, out, x64=x64, log=log)
     figures = paper_figures(trajectories)
     for filename, fig in figures.items():
