@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ttavo_jax.core.types import MODELS
 from ttavo_jax.studies.bench import (
     DEFAULT_BATCHES,
     DEFAULT_CAPACITY,
@@ -94,6 +95,13 @@ def register(subparsers) -> None:
         "default sweep's first N encounters (docs/avoidability.md)",
     )
     p.add_argument(
+        "--model",
+        choices=MODELS,
+        default="kinematic",
+        help="USV model of the rollout rows and of the usv-step rows (default "
+        "kinematic); the report gives the vehicle step's share of a closed-loop step",
+    )
+    p.add_argument(
         "--save-json", metavar="PATH", default=None, help="also write the JSON here"
     )
     p.set_defaults(run=run)
@@ -153,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
                 args.seed,
                 args.numpy_scenarios,
                 log,
+                model=args.model,
             )
             text = format_report(record)
     payload = json.dumps(record, indent=2, default=_json_default)

@@ -9,6 +9,9 @@ For the paper configuration (N_ψ × N_u = 150 × 13, three vessels, N_z = 10, N
   needing the candidate grid is the one the simulator meets;
 * ``rollout`` — ``rollout.rollout_batch(…, record=False)`` over K steps (metrics
   included) on the encounters of :func:`ttavo_jax.studies.bench_inputs.encounter_batch`;
+* ``usv-step`` — the vehicle model alone (vmapped ``vehicles.usv_step`` over K steps of
+  fixed commands on the same batch), so that the model's share of a closed-loop step
+  is ``rollout`` time / ``usv-step`` time (``vehicle_cost``; ``--model``);
 * the same closed loop as plain NumPy (:mod:`ttavo_jax.studies.numpy_baseline`), the
   reference for the speed-ups and the source of the planner-step states.
 
@@ -40,6 +43,7 @@ from ttavo_jax.core.types import (
     Params,
     PlannerMemory,
 )
+from ttavo_jax.core.vehicles import first_route_direction, usv_at_rest, usv_step
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim.batch_planner import batch_planner
 from ttavo_jax.sim.rollout import rollout_batch, windowed
@@ -282,7 +286,51 @@ def _planner_step_rows(
     return rows
 
 
-def _rollout_rows(batches, n_steps, capacity, dtype, repeats, seed, log):
+@functools.partial(jax.jit, static_argnames=("model", "n_steps"))
+def _vehicle_jit(scenario, model: str, n_steps: int):
+    """K vmapped ``usv_step``s from rest, commands 1.2 m/s and 0.3 rad off the route."""
+
+    def one(sc):
+        d = first_route_direction(sc)
+        heading = jnp.arctan2(d[1], d[0])
+        usv = usv_at_rest(sc.usv_position, heading)
+        speed = jnp.asarray(1.2, heading.dtype)
+
+        def step(u, _):
+            return usv_step(model, u, speed, heading + 0.3, sc), None
+
+        return jax.lax.scan(step, usv, None, length=n_steps)[0].position
+
+    return jax.vmap(one)(scenario)
+
+
+def _vehicle_rows(batches, n_steps, dtype, model, repeats, seed, log):
+    """(c) the vehicle model alone."""
+    dtype_name = jnp.dtype(dtype).name
+    rows = []
+    for batch in batches:
+        _, _, scenario = encounter_batch(batch, dtype, seed)
+        timing, _ = time_compiled(
+            _vehicle_jit, (), (scenario,), dict(model=model, n_steps=n_steps), repeats
+        )
+        row = _row("usv-step", batch, dtype_name, 0, timing, batch * n_steps)
+        row.update(steps=n_steps, model=model, grid_fraction=0.0)
+        rows.append(row)
+        log(format_row(row))
+    return rows
+
+
+def vehicle_cost(results: Sequence[dict[str, Any]]) -> dict[int, float]:
+    """batch → the vehicle step's time as a fraction of the closed-loop step's."""
+    roll = {r["batch"]: r for r in results if r["what"] == "rollout"}
+    return {
+        r["batch"]: roll[r["batch"]]["steps_per_s"] / r["steps_per_s"]
+        for r in results
+        if r["what"] == "usv-step" and r["batch"] in roll
+    }
+
+
+def _rollout_rows(batches, n_steps, capacity, dtype, repeats, seed, log, model):
     """(b) the full rollout with metrics."""
     dtype_name = jnp.dtype(dtype).name
     all_modes = rollout_modes(max(batches), n_steps, dtype, seed)
@@ -295,7 +343,7 @@ def _rollout_rows(batches, n_steps, capacity, dtype, repeats, seed, log):
             _rollout_jit,
             (config,),
             (params, scenario),
-            dict(n_steps=n_steps, model="kinematic", record=False, capacity=cap),
+            dict(n_steps=n_steps, model=model, record=False, capacity=cap),
             repeats,
         )
         row = _row(
@@ -303,6 +351,7 @@ def _rollout_rows(batches, n_steps, capacity, dtype, repeats, seed, log):
             steps=n_steps,
             grid_fraction=float(np.mean(all_modes[:batch] != MODE_NOMINAL)),
             window_overflow_steps=int(np.sum(metrics.window_overflow_steps)),
+            model=model,
         )  # fmt: skip
         rows.append(row)
         log(format_row(row))
@@ -333,8 +382,12 @@ def run_benchmark(
     seed: int = DEFAULT_SEED,
     numpy_scenarios: int = NUMPY_SCENARIOS,
     log: Callable[[str], None] | None = None,
+    model: str = "kinematic",
 ) -> dict[str, Any]:
     """The benchmark record (``ttavo bench --json`` prints it).
+
+    ``model``: the USV model of the rollout and ``usv-step`` rows (the planner-step
+    rows and the NumPy reference do not depend on it).
 
     Call it inside ``jax.enable_x64(dtype == float64)``: float32 runs with x64 off (the
     kernels promote float32 inputs under x64).
@@ -349,7 +402,10 @@ def run_benchmark(
         f"(grid fraction {reference['grid_fraction']:.2f}); {states.size} states"
     )
     results = _planner_step_rows(states, modes, batches, capacity, repeats, seed, log)
-    results += _rollout_rows(batches, n_steps, capacity, dtype, repeats, seed, log)
+    results += _rollout_rows(
+        batches, n_steps, capacity, dtype, repeats, seed, log, model
+    )
+    results += _vehicle_rows(batches, n_steps, dtype, model, repeats, seed, log)
     for r in results:
         r["speedup_vs_numpy"] = r["steps_per_s"] / reference["steps_per_s"]
         r["cpu_speedup_vs_numpy"] = r["steps_per_cpu_s"] / reference["steps_per_cpu_s"]
@@ -359,6 +415,8 @@ def run_benchmark(
         **info,
         "load_average_end": load_average(),
         "dtype": jnp.dtype(dtype).name,
+        "model": model,
+        "vehicle_cost": vehicle_cost(results),
         "results": results,
         "numpy_reference_steps_per_s": reference["steps_per_s"],
         "numpy_reference": reference,
@@ -419,6 +477,13 @@ def format_report(record: dict[str, Any]) -> str:
         "  vs NumPy",
     ]
     lines += [format_row(r) for r in record["results"]]
+    cost = record.get("vehicle_cost", {})
+    if cost:
+        parts = ", ".join(f"batch {b}: {100 * c:.1f} %" for b, c in cost.items())
+        lines.append(
+            f"USV model {record.get('model', 'kinematic')}: one vehicle step costs "
+            f"{parts} of a closed-loop step (rollout time / usv-step time)"
+        )
     ref = record["numpy_reference"]
     lines += [
         "",
