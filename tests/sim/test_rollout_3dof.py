@@ -62,7 +62,9 @@ def test_paper_scenario_rollout_under_3dof():
 def test_simulate_and_avoid_cli_3dof(tmp_path, capsys):
     path = tmp_path / "enc.toml"
     path.write_text(SCENARIO)
-    assert main(["simulate", str(path), "--json", "--set", "heading_samples=40"]) == 0
+    traj = str(tmp_path / "traj.npz")
+    args = ["simulate", str(path), "--json", "--set", "heading_samples=40"]
+    assert main([*args, "--out", traj]) == 0
     record = json.loads(capsys.readouterr().out)
     assert record["model"] == "3dof" and np.isfinite(record["metrics"]["d_bd_min"])
     out = tmp_path / "ref.npz"

@@ -1,0 +1,124 @@
+"""Tables of docs/results/dynamics.md from a ``ttavo sweep sweeps/dynamics.toml`` run.
+
+Usage: ``python sweeps/dynamics_table.py OUT_DIR`` (the sweep's ``--out``). Reads
+``OUT_DIR/results.csv`` and prints, as Markdown:
+
+* per planner and USV model: safe rate over all encounters and among the encounters
+  avoidable for that model's vehicle (Wilson 95 % CIs), and the classes;
+* per planner: each model against the kinematic one on the same encounters, on all of
+  them and on those avoidable for both vehicles (discordant pairs, exact McNemar p).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from collections import defaultdict
+
+from ttavo_jax.studies.statistics import mcnemar_exact, wilson_interval
+
+MODELS = ("kinematic", "first-order", "3dof")
+
+
+def load(path: str) -> dict[tuple[str, str], dict[int, dict[str, str]]]:
+    """(planner, model) → scenario → its results.csv row."""
+    runs: dict[tuple[str, str], dict[int, dict[str, str]]] = defaultdict(dict)
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            runs[row["planner"], row["model"]][int(row["scenario"])] = row
+    return runs
+
+
+def pct(k: int, n: int) -> str:
+    lo, hi = wilson_interval(k, n)
+    return f"{100 * k / n:.1f} % ({100 * lo:.1f}–{100 * hi:.1f})" if n else "—"
+
+
+def rate_table(runs, planners) -> list[str]:
+    lines = [
+        "| planner | model | safe (all) | avoidable / unavoidable / undecided | "
+        "safe among avoidable |",
+        "|---|---|---|---|---|",
+    ]
+    for planner in planners:
+        for model in MODELS:
+            rows = runs.get((planner, model))
+            if not rows:
+                continue
+            safe = [int(r["safe"]) for r in rows.values()]
+            cls = [r["avoidability"] for r in rows.values()]
+            avoid = [s for s, c in zip(safe, cls, strict=True) if c == "avoidable"]
+            counts = "/".join(
+                str(cls.count(c)) for c in ("avoidable", "unavoidable", "undecided")
+            )
+            lines.append(
+                f"| {planner} | {model} | {pct(sum(safe), len(safe))} | {counts} | "
+                f"{pct(sum(avoid), len(avoid))} |"
+            )
+    return lines
+
+
+def paired_table(runs, planners) -> list[str]:
+    lines = [
+        "| planner | model vs kinematic | encounters | safe: kinematic → model | "
+        "only kinematic safe | only model safe | McNemar p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for planner in planners:
+        base = runs.get((planner, "kinematic"), {})
+        for model in MODELS[1:]:
+            other = runs.get((planner, model), {})
+            common = sorted(set(base) & set(other))
+            both_avoid = [
+                s
+                for s in common
+                if base[s]["avoidability"] == other[s]["avoidability"] == "avoidable"
+            ]
+            for name, subset in (("all", common), ("avoidable for both", both_avoid)):
+                a = [int(base[s]["safe"]) for s in subset]
+                b = [int(other[s]["safe"]) for s in subset]
+                only_a = sum(x and not y for x, y in zip(a, b, strict=True))
+                only_b = sum(y and not x for x, y in zip(a, b, strict=True))
+                n = len(subset)
+                if n == 0:
+                    continue
+                rates = f"{100 * sum(a) / n:.1f} % → {100 * sum(b) / n:.1f} %"
+                lines.append(
+                    f"| {planner} | {model} ({name}) | {n} | {rates} | {only_a} | "
+                    f"{only_b} | {mcnemar_exact(only_a, only_b):.3g} |"
+                )
+    return lines
+
+
+def margins_table(runs, planners) -> list[str]:
+    """Median d_bd,min and m_tet,min and emergency-run counts per planner and model."""
+    import statistics
+
+    lines = [
+        "| planner | model | median d_bd,min [m] | median m_tet,min [m] | "
+        "runs with an emergency step |",
+        "|---|---|---|---|---|",
+    ]
+    for planner in planners:
+        for model in MODELS:
+            rows = list(runs.get((planner, model), {}).values())
+            if not rows:
+                continue
+            d = statistics.median(float(r["d_bd_min"]) for r in rows)
+            m = statistics.median(float(r["m_tet_min"]) for r in rows)
+            e = sum(int(r["emergency_steps"]) > 0 for r in rows)
+            lines.append(f"| {planner} | {model} | {d:.2f} | {m:.2f} | {e} |")
+    return lines
+
+
+def main(out_dir: str) -> None:
+    runs = load(f"{out_dir}/results.csv")
+    planners = sorted(
+        {p for p, _ in runs}, key=["tta-vo", "planar-vo", "basic-vo", "rh-search"].index
+    )
+    for table in (rate_table, paired_table, margins_table):
+        print("\n".join(table(runs, planners)), end="\n\n")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
