@@ -1,7 +1,8 @@
 """Tables of docs/results/dynamics.md from a ``ttavo sweep sweeps/dynamics.toml`` run.
 
-Usage: ``python sweeps/dynamics_table.py OUT_DIR`` (the sweep's ``--out``). Reads
-``OUT_DIR/results.csv`` and prints, as Markdown:
+Usage: ``python sweeps/dynamics_table.py OUT_DIR [SWEEP.toml]`` (the sweep's ``--out``).
+Reads ``OUT_DIR/results.csv`` (or, given the sweep file, the chunks and the avoidability
+caches of an unfinished classification) and prints, as Markdown:
 
 * per planner and USV model: safe rate over all encounters and among the encounters
   avoidable for that model's vehicle (Wilson 95 % CIs), and the classes;
@@ -27,6 +28,46 @@ def load(path: str) -> dict[tuple[str, str], dict[int, dict[str, str]]]:
         for row in csv.DictReader(f):
             runs[row["planner"], row["model"]][int(row["scenario"])] = row
     return runs
+
+
+def load_partial(out_dir: str, sweep_file: str):
+    """The same from a sweep's chunks and avoidability caches (classification not
+    finished): classes only on the encounters classified for every setting (a prefix
+    0..n−1), reconciled with the planner runs as ``ttavo sweep`` does; "" elsewhere."""
+    import glob
+
+    import numpy as np
+
+    from ttavo_jax.config.sweep import load_sweep
+    from ttavo_jax.studies.avoid_batch import reconcile
+    from ttavo_jax.studies.sweep_avoid import physical_groups
+
+    sweep = load_sweep(sweep_file)
+    n_p, n_s = len(sweep.points), sweep.scenarios
+    cols = ("safe", "d_bd_min", "m_tet_min", "emergency_steps")
+    table = {c: np.zeros((n_p, n_s)) for c in cols}
+    for chunk in sorted(glob.glob(f"{out_dir}/chunks/chunk-*.npz")):
+        with np.load(chunk) as f:
+            for c in cols:
+                table[c][f["point"], f["scenario"]] = f[c]
+    groups = physical_groups(sweep)
+    caches = [np.load(f"{out_dir}/avoidability_{g}.npz") for g in range(len(groups))]
+    done = np.all([c["done"] for c in caches], axis=0)
+    n_done = int(np.argmin(done)) if not done.all() else n_s  # common prefix
+    cls = np.full((n_p, n_s), "", "<U11")
+    for points, cache in zip(groups, caches, strict=True):
+        safe_any = table["safe"][points].any(0)
+        final, _, _ = reconcile(cache["cls"], safe_any)
+        cls[points, :n_done] = final[:n_done]
+    runs: dict[tuple[str, str], dict[int, dict[str, str]]] = defaultdict(dict)
+    for j, p in enumerate(sweep.points):
+        for i in range(n_s):
+            row = {c: str(table[c][j, i]) for c in cols}
+            row["safe"] = str(int(table["safe"][j, i]))
+            row["emergency_steps"] = str(int(table["emergency_steps"][j, i]))
+            row["avoidability"] = cls[j, i]
+            runs[p.setting["planner"], p.model][i] = row
+    return runs, n_done
 
 
 def pct(k: int, n: int) -> str:
@@ -111,8 +152,13 @@ def margins_table(runs, planners) -> list[str]:
     return lines
 
 
-def main(out_dir: str) -> None:
-    runs = load(f"{out_dir}/results.csv")
+def main(out_dir: str, sweep_file: str | None = None) -> None:
+    """Print the tables; with ``sweep_file``, from the chunks and caches (partial)."""
+    if sweep_file is None:
+        runs = load(f"{out_dir}/results.csv")
+    else:
+        runs, n_done = load_partial(out_dir, sweep_file)
+        print(f"classified for every model: encounters 0–{n_done - 1}\n")
     planners = sorted(
         {p for p, _ in runs}, key=["tta-vo", "planar-vo", "basic-vo", "rh-search"].index
     )
@@ -121,4 +167,4 @@ def main(out_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:3])

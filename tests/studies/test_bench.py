@@ -130,6 +130,18 @@ def test_cli_json_schema(capsys):
     assert "planner-step" in text and prov["device"] in text
 
 
+@pytest.mark.slow
+def test_cli_model_times_the_vehicle_step(capsys):
+    """``--model 3dof``: rollout rows under it, usv-step rows, the vehicle's share."""
+    argv = ["bench", "--json", "--batches", "4", "--steps", "20", "--model", "3dof"]
+    assert main([*argv, "--numpy-scenarios", "1"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    rows = {r["what"]: r for r in record["results"]}
+    assert rows["rollout"]["model"] == rows["usv-step"]["model"] == "3dof"
+    assert record["model"] == "3dof" and 0 < record["vehicle_cost"]["4"] < 1
+    assert "one vehicle step costs" in bench.format_report(record)
+
+
 def test_cli_checks_save_json_before_running(tmp_path, capsys, monkeypatch):
     def never(*args, **kwargs):
         raise AssertionError("the benchmark ran")

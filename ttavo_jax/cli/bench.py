@@ -97,9 +97,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--model",
         choices=MODELS,
-        default="kinematic",
-        help="USV model of the rollout rows and of the usv-step rows (default "
-        "kinematic); the report gives the vehicle step's share of a closed-loop step",
+        default=None,
+        help="USV model of the rollout rows (default kinematic); also time the "
+        "vehicle model alone (usv-step rows) and report its share of a step",
     )
     p.add_argument(
         "--save-json", metavar="PATH", default=None, help="also write the JSON here"

@@ -382,11 +382,12 @@ def run_benchmark(
     seed: int = DEFAULT_SEED,
     numpy_scenarios: int = NUMPY_SCENARIOS,
     log: Callable[[str], None] | None = None,
-    model: str = "kinematic",
+    model: str | None = None,
 ) -> dict[str, Any]:
     """The benchmark record (``ttavo bench --json`` prints it).
 
-    ``model``: the USV model of the rollout and ``usv-step`` rows (the planner-step
+    ``model``: None (the default table, kinematic rollout), or the USV model of the
+    rollout rows, and then also ``usv-step`` rows and ``vehicle_cost`` (the planner-step
     rows and the NumPy reference do not depend on it).
 
     Call it inside ``jax.enable_x64(dtype == float64)``: float32 runs with x64 off (the
@@ -402,10 +403,12 @@ def run_benchmark(
         f"(grid fraction {reference['grid_fraction']:.2f}); {states.size} states"
     )
     results = _planner_step_rows(states, modes, batches, capacity, repeats, seed, log)
+    roll_model = model or "kinematic"
     results += _rollout_rows(
-        batches, n_steps, capacity, dtype, repeats, seed, log, model
+        batches, n_steps, capacity, dtype, repeats, seed, log, roll_model
     )
-    results += _vehicle_rows(batches, n_steps, dtype, model, repeats, seed, log)
+    if model is not None:
+        results += _vehicle_rows(batches, n_steps, dtype, model, repeats, seed, log)
     for r in results:
         r["speedup_vs_numpy"] = r["steps_per_s"] / reference["steps_per_s"]
         r["cpu_speedup_vs_numpy"] = r["steps_per_cpu_s"] / reference["steps_per_cpu_s"]
@@ -415,8 +418,8 @@ def run_benchmark(
         **info,
         "load_average_end": load_average(),
         "dtype": jnp.dtype(dtype).name,
-        "model": model,
-        "vehicle_cost": vehicle_cost(results),
+        "model": roll_model,
+        **({} if model is None else {"vehicle_cost": vehicle_cost(results)}),
         "results": results,
         "numpy_reference_steps_per_s": reference["steps_per_s"],
         "numpy_reference": reference,

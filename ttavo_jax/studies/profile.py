@@ -37,6 +37,7 @@ from ttavo_jax.core.planner import (
     window_components,
 )
 from ttavo_jax.core.types import Config
+from ttavo_jax.core.usv3dof import Dof3State
 from ttavo_jax.core.vehicles import UsvState, usv_step
 from ttavo_jax.core.vo import (
     forbidden,
@@ -259,6 +260,9 @@ def _step_inputs(config: Config, states: StateBatch, capacity: int) -> SimpleNam
         obs.usv_velocity,
         states.usv_heading,
         jnp.sqrt(jnp.sum(obs.usv_velocity**2, -1)),  # surge (first-order model only)
+        jax.tree.map(
+            lambda x: jnp.broadcast_to(x, dt.shape + x.shape), Dof3State.zeros(dt.dtype)
+        ),  # the 3-DOF state (unused: the profile's model is kinematic)
     )
     return SimpleNamespace(
         params=params, obs=obs, memory=memory, dt=dt, scenario=states.scenario,
