@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ttavo_jax.core.types import MODELS
+
 
 def register(subparsers) -> None:
     """Add ``paper`` to the ``ttavo`` parser tree."""
@@ -30,6 +32,12 @@ def register(subparsers) -> None:
         "package.module:object or path/to/file.py:object); repeatable",
     )
     p.add_argument("--x64", action="store_true", help="compute in float64")
+    p.add_argument(
+        "--model",
+        choices=MODELS,
+        default=None,
+        help="USV model of every run (default: the paper scenario's, kinematic)",
+    )
     p.set_defaults(run=run)
 
 
@@ -46,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         x64=args.x64,
         log=lambda line: print(line, flush=True),
         planners=planners,
+        model=args.model,
     )
     print()
     print(summary["table"])

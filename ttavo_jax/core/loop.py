@@ -45,6 +45,7 @@ from ttavo_jax.core.vehicles import (
     first_route_direction,
     hrov_at,
     obstacles_at,
+    usv_at_rest,
     usv_step,
 )
 
@@ -165,11 +166,8 @@ class LoopStep:
 def initial_usv(scenario: Scenario) -> UsvState:
     """USV at rest, heading along the route's first segment (docs/method.md §5)."""
     route_dir = first_route_direction(scenario)
-    dtype = scenario.usv_position.dtype
     heading = jnp.arctan2(route_dir[1], route_dir[0])
-    return UsvState(
-        scenario.usv_position, jnp.zeros(2, dtype), heading, jnp.zeros((), dtype)
-    )
+    return usv_at_rest(scenario.usv_position, heading)
 
 
 def observe(

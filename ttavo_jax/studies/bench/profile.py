@@ -30,6 +30,7 @@ import numpy as np
 from ttavo_jax.core.loop import observe
 from ttavo_jax.core.metrics import RunMetrics, step_metrics
 from ttavo_jax.core.types import Config
+from ttavo_jax.core.usv3dof import Dof3State
 from ttavo_jax.core.vehicles import UsvState, usv_step
 from ttavo_jax.planners.tta_vo.batch import (
     FALLBACK_SLOTS,
@@ -259,6 +260,9 @@ def _step_inputs(config: Config, states: StateBatch, capacity: int) -> SimpleNam
         obs.usv_velocity,
         states.usv_heading,
         jnp.sqrt(jnp.sum(obs.usv_velocity**2, -1)),  # surge (first-order model only)
+        jax.tree.map(
+            lambda x: jnp.broadcast_to(x, dt.shape + x.shape), Dof3State.zeros(dt.dtype)
+        ),  # the 3-DOF state (unused: the profile's model is kinematic)
     )
     return SimpleNamespace(
         params=params, obs=obs, memory=memory, dt=dt, scenario=states.scenario,

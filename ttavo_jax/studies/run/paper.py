@@ -51,9 +51,14 @@ PAPER_FIGURES: dict[str, dict[str, Any]] = {
 RUN_NAMES = ("basic-vo", "planar-vo", "tta-vo", "tta-vo+ext")
 
 
-def paper_runs(planners: tuple[str, ...] = ()) -> dict[str, Any]:
+def paper_runs(
+    planners: tuple[str, ...] = (), model: str | None = None
+) -> dict[str, Any]:
     """The four runs of the paper experiment, then one per extra planner reference
-    (``ttavo paper --planner P``): name → ScenarioSpec."""
+    (``ttavo paper --planner P``): name → ScenarioSpec.
+
+    ``model``: the USV model of every run (None: the paper scenario's, kinematic).
+    """
     from ttavo_jax.config.scenario import paper_scenario
 
     runs = {
@@ -64,6 +69,8 @@ def paper_runs(planners: tuple[str, ...] = ()) -> dict[str, Any]:
     }
     for reference in planners:
         runs.setdefault(reference, paper_scenario(reference))
+    if model is not None:
+        runs = {name: spec.replace(model=model) for name, spec in runs.items()}
     return runs
 
 
@@ -230,12 +237,14 @@ def run_paper(
     x64: bool = False,
     log: Callable[[str], None] | None = None,
     planners: tuple[str, ...] = (),
+    model: str | None = None,
 ) -> dict[str, Any]:
     """Run the paper experiment and write everything into ``out_dir``.
 
     Args:
         out_dir: output folder (created; ConfigError if it cannot be written).
         x64: compute in float64.
+        model: USV model of every run (None: kinematic, the paper scenario's).
         log: called with one progress line per finished run.
         planners: more planner references, each run on the paper scenario beside
             the four runs (a table row and a trajectory figure each).
@@ -248,7 +257,7 @@ def run_paper(
     from ttavo_jax.runtime import provenance
 
     out = prepare_output_dir(out_dir)
-    runs = paper_runs(tuple(planners))
+    runs = paper_runs(tuple(planners), model)
     trajectories, results = simulate_runs(runs, out, x64=x64, log=log)
     figures = paper_figures(trajectories)
     for filename, fig in figures.items():
