@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ttavo_jax.avoid.proof import speed_bound
 from ttavo_jax.config.scenario import paper_scenario
 from ttavo_jax.core.loop import SPEED_TOLERANCE, initial_usv, observe
 from ttavo_jax.core.types import Command
@@ -74,9 +75,20 @@ def test_limits_hold_and_need_no_clipping(reference):
     assert np.all(length - prev <= p.release_rate[:, None] * dt * (1 + 1e-9) + 1e-12)
     assert np.all(prev - length <= p.recovery_rate[:, None] * dt * (1 + 1e-9) + 1e-12)
     assert np.all(traj.r_tether >= p.usv_safety_radius[:, None, None])
-    # The USV's ground speed stays within the bound the proof uses (no current here).
+    # The proof's own assumptions (avoid/proof.py): the water-relative speed within
+    # its speed_bound (no current here), L_k ≤ L̄_k = max(L0, min(L_max, L0 +
+    # L̇_rel·(k+1)Δt)), and the metrics' radius ≥ r_safe (above).
+    config, params_b, _ = _batch(reference)
+    with jax.enable_x64(True):
+        one = jax.tree.map(lambda x: x[0], params_b)
+        sim = build(paper_scenario(), dtype=jnp.float64)
+        bound = float(speed_bound(sim.scenario, one, "kinematic"))
     ground = np.linalg.norm(traj.v_usv, axis=-1)
-    assert np.all(ground <= u_top)
+    assert np.all(ground <= bound)
+    k = np.arange(length.shape[1])
+    l0, lmax = p.tether_length_nominal[:, None], p.tether_length_max[:, None]
+    cap = np.maximum(l0, np.minimum(lmax, l0 + p.release_rate[:, None] * (k + 1) * dt))
+    assert np.all(length <= cap * (1 + 1e-12))
     np.testing.assert_array_equal(metrics.limit_violations, 0)
     np.testing.assert_array_equal(metrics.planner_error_step, -1)
     assert np.all(traj.command_finite) and not np.any(traj.limit_violation)

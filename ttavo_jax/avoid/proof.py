@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.core.geometry import ellipse_foot, obstacle_semi_axes, safe_sqrt, to_body
+from ttavo_jax.core.loop import SPEED_TOLERANCE
 from ttavo_jax.core.types import Params, Scenario
 from ttavo_jax.core.usv3dof import SPEED_BOUND as SPEED_BOUND_3DOF
 from ttavo_jax.core.vehicles import hrov_at, obstacles_at
@@ -110,15 +111,17 @@ class _Timeline(NamedTuple):
 
 
 def speed_bound(scenario: Scenario, params: Params, model: str) -> jax.Array:
-    """() m/s, a bound on the USV's water-relative speed ‖w_k‖ (commands ≤ u_max).
+    """() m/s, a bound on the USV's water-relative speed ‖w_k‖.
 
-    ``kinematic``: u_max. ``first-order``: u_{k+1} = (1 − α)u_k + α·u_cmd with
+    The simulator executes no speed command above u_max·(1 + SPEED_TOLERANCE)
+    (``core.loop.enforce``, whatever the planner; docs/planners.md), so that is the
+    command bound ū here. ``kinematic``: ū. ``first-order``: u_{k+1} = (1 − α)u_k + α·u_cmd with
     α = Δt/T_u and u_0 = 0, so |u| ≤ u_max for α ≤ 1, ≤ α·u_max/(2 − α) for
     1 < α < 2, and unbounded (inf: no proof) for α ≥ 2. ``3dof``: the model's own
     bound from its thrust limits, damping and mass (``usv3dof.speed_bound``, about
     3.15 m/s, whatever the commands; docs/avoidability.md).
     """
-    u_max = jnp.asarray(params.speed_max)
+    u_max = jnp.asarray(params.speed_max) * (1.0 + SPEED_TOLERANCE)
     if model == "kinematic":
         return u_max
     if model == "3dof":
