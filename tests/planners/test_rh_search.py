@@ -1,4 +1,4 @@
-"""The rh-search planner (core/rh_search.py, docs/rh_search.md).
+"""The rh-search planner (planners/rh_search/search.py, docs/rh_search.md).
 
 * Limits on random states: speed ≤ speed_max, the tether command within the release
   and recovery rates over Δt and ≤ L_max (≥ L0 once L_prev ≥ L0), with and without a

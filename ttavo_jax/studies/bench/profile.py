@@ -80,7 +80,7 @@ NAME_WIDTH = 42  # printed tables: the longest part name and a space
 
 
 # Names of the parts that time one compaction round of the engine
-# (sim/batch_planner.py), and what one call of each covers.
+# (planners/tta_vo/batch.py), and what one call of each covers.
 WINDOW = "evade/window (per scenario)"
 SCREEN = "evade/pair VO screen (per pair)"
 EXACT = "evade/pair VO exact (per undecided pair)"
