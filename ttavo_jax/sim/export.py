@@ -25,6 +25,7 @@ def scenario_spec(
     planner: str = "tta-vo",
     model: str = "kinematic",
     params: dict[str, Any] | None = None,
+    planner_params: dict[str, float] | None = None,
 ) -> ScenarioSpec:
     """The scenario file of ONE generated encounter (host arrays, no batch axis).
 
@@ -58,6 +59,7 @@ def scenario_spec(
         planner=planner,
         model=model,
         params=dict(params or {}),
+        planner_params=dict(planner_params or {}),
         current=tuple(float(c) for c in scenario.current),
         surge_time_constant=float(scenario.surge_time_constant),
         heading_time_constant=float(scenario.heading_time_constant),

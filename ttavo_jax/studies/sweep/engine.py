@@ -435,6 +435,7 @@ def export_scenario(sweep: Sweep, index: int, point: int = 0) -> str:
         planner=p.setting["planner"],
         model=p.model,
         params=p.file_params(),
+        planner_params=dict(p.planner_params),
     )
     types = encounters.type_names(np.asarray(info.vessel_type)[0])
     head = (
