@@ -31,6 +31,7 @@ from ttavo_jax.config.grid import SETTING_KEYS, Point, base_point, grid_points
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.situations import load_situations
 from ttavo_jax.core.types import MODELS, PARAM_KEYS, Config
+from ttavo_jax.planners.registry import source_digest
 from ttavo_jax.sim.encounters import EncounterSpec
 from ttavo_jax.sim.spec import ScenarioSpec
 
@@ -124,10 +125,7 @@ class Sweep:
             "dtype": self.dtype,
             "generator": dataclasses.asdict(self.generator)
             | ({"exclude_unavoidable": True} if self.exclude_unavoidable else {}),
-            "points": [
-                {"label": p.label, "settings": p.setting, "traced": p.values}
-                for p in self.points
-            ],
+            "points": [_canonical_point(p) for p in self.points],
         } | (
             {"situations": [[n, dataclasses.asdict(s)] for n, s in self.situations]}
             if self.situations
@@ -158,6 +156,18 @@ class Sweep:
                 "--point",
                 f"no point labelled {text!r} (see sweep.json)",
             ) from None
+
+
+def _canonical_point(p) -> dict[str, Any]:
+    """A point's hash input; a plug-in planner adds its parameters and a digest of
+    its source file, so that a resume never reuses chunks of other planner code."""
+    out = {"label": p.label, "settings": p.setting, "traced": p.values}
+    if p.planner_params:
+        out["planner_params"] = dict(p.planner_params)
+    digest = source_digest(p.setting["planner"])
+    if digest is not None:
+        out["planner_source"] = digest
+    return out
 
 
 def canonical_hash(canonical: Mapping[str, Any]) -> str:

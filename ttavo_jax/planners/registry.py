@@ -144,6 +144,22 @@ def _line(err: BaseException) -> str:
     return f"{type(err).__name__}: {text}" if str(err) else text
 
 
+def source_digest(reference: str) -> str | None:
+    """sha256 (16 hex digits) of a plug-in's source file; None for a built-in."""
+    if reference in BUILTIN:
+        return None
+    where = _target(reference).rpartition(":")[0]
+    if where.endswith(".py"):
+        path = os.path.abspath(where)
+    else:
+        spec = importlib.util.find_spec(where)
+        path = getattr(spec, "origin", None) if spec else None
+    if not path or not os.path.isfile(path):
+        return None
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()[:16]
+
+
 def known() -> dict[str, str]:
     """Every planner that can be named without a path: name → target."""
     return {**BUILTIN, **entry_points()}
