@@ -3,27 +3,49 @@
 Importing the package changes no global state (no environment variable, no JAX
 setting). For float32 results that do not depend on the batch size, call
 :func:`deterministic_cpu` before the first JAX computation (the ``ttavo`` command does).
+
+The public names are imported on first use (PEP 562), so that ``import ttavo_jax.cli``
+does not import JAX: the ``ttavo`` command sets up its Ctrl-C handling first.
 """
 
-from importlib import metadata as _metadata
+from __future__ import annotations
 
-from ttavo_jax.core.planner import plan_step
-from ttavo_jax.core.types import (
-    Config,
-    Observation,
-    Obstacles,
-    Params,
-    PlannerMemory,
-    PlanOutput,
-    Scenario,
-)
-from ttavo_jax.runtime import deterministic_cpu, provenance
-from ttavo_jax.sim.rollout import rollout, rollout_batch
+import importlib
+from typing import TYPE_CHECKING
 
-try:
-    __version__ = _metadata.version("ttavo_jax")
-except _metadata.PackageNotFoundError:  # running from a source tree, not installed
-    __version__ = "0.1.0"
+if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
+    from ttavo_jax.core.planner import plan_step
+    from ttavo_jax.core.types import (
+        Config,
+        Observation,
+        Obstacles,
+        Params,
+        PlannerMemory,
+        PlanOutput,
+        Scenario,
+    )
+    from ttavo_jax.runtime import deterministic_cpu, provenance
+    from ttavo_jax.sim.rollout import rollout, rollout_batch
+
+    __version__: str
+
+# Public name → the module that defines it.
+_EXPORTS = {
+    "Config": "ttavo_jax.core.types",
+    "Observation": "ttavo_jax.core.types",
+    "Obstacles": "ttavo_jax.core.types",
+    "Params": "ttavo_jax.core.types",
+    "PlanOutput": "ttavo_jax.core.types",
+    "PlannerMemory": "ttavo_jax.core.types",
+    "Scenario": "ttavo_jax.core.types",
+    "deterministic_cpu": "ttavo_jax.runtime",
+    "plan_step": "ttavo_jax.core.planner",
+    "provenance": "ttavo_jax.runtime",
+    "rollout": "ttavo_jax.sim.rollout",
+    "rollout_batch": "ttavo_jax.sim.rollout",
+}
+# Sub-packages that ``import ttavo_jax`` used to load as a side effect.
+_SUBPACKAGES = ("core", "runtime", "sim")
 
 __all__ = [
     "Config",
@@ -40,3 +62,29 @@ __all__ = [
     "rollout",
     "rollout_batch",
 ]
+
+
+def _version() -> str:
+    from importlib import metadata  # imports email, zipfile...: only when asked
+
+    try:
+        return metadata.version("ttavo_jax")
+    except metadata.PackageNotFoundError:  # running from a source tree, not installed
+        return "0.1.0"
+
+
+def __getattr__(name: str):
+    if name == "__version__":
+        value = _version()
+    elif name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    elif name in _SUBPACKAGES:
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__, *_SUBPACKAGES})

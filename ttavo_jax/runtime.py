@@ -8,21 +8,29 @@ themselves, first thing, before any JAX computation::
     ttavo_jax.deterministic_cpu()
 
 Every output file records :func:`provenance` (docs/files.md).
+
+The ``ttavo`` command also turns on JAX's persistent compilation cache
+(:func:`enable_compilation_cache`) in a folder keyed by everything that may make a
+stored executable wrong for this process (:func:`compilation_cache_dir`).
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
 import platform
 import subprocess
 import sys
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 DETERMINISTIC_FLAG = "--xla_cpu_max_isa=AVX"
 ALLOW_FMA_ENV = "TTAVO_ALLOW_FMA"
+CACHE_DIR_ENV = "TTAVO_CACHE_DIR"  # the root of the command's compilation caches
+NO_CACHE_ENV = "TTAVO_NO_CACHE"  # "1": no persistent compilation cache
 
 
 def deterministic_cpu() -> None:
@@ -62,6 +70,97 @@ def _backend_started() -> bool:
         return False
     started = getattr(xla_bridge, "backends_are_initialized", None)
     return bool(started()) if started is not None else False
+
+
+def compilation_cache_dir(environ: Mapping[str, str] | None = None) -> Path | None:
+    """The ``ttavo`` command's persistent compilation cache folder, or None if off.
+
+    ``ROOT/jax-<ttavo_jax>-jax<jax>-jaxlib<jaxlib>-<x64|x32>-<digest>``: the package,
+    jax and jaxlib versions and the default precision (``JAX_ENABLE_X64``) in the
+    name, and a digest of ``XLA_FLAGS`` and of the CPU (model, instruction sets) so
+    that a cache written under other flags, by another version or on another kind of
+    machine sharing the home folder is never read. JAX's own key (the program, the
+    compile options) then picks the entry inside. ROOT is ``TTAVO_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/ttavo_jax``, else ``~/.cache/ttavo_jax``. None with
+    ``TTAVO_NO_CACHE=1``.
+
+    Reads no module of JAX (the versions come from the installed metadata), so the
+    command can call it before JAX is imported.
+    """
+    env = os.environ if environ is None else environ
+    if env.get(NO_CACHE_ENV, "") not in ("", "0"):
+        return None
+    if env.get(CACHE_DIR_ENV):
+        root = Path(env[CACHE_DIR_ENV])
+    else:
+        base = env.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        root = Path(base) / "ttavo_jax"
+    x64 = env.get("JAX_ENABLE_X64", "").lower() in ("1", "true", "yes", "on")
+    digest = hashlib.sha256(
+        "\n".join([env.get("XLA_FLAGS", ""), _cpu_identity()]).encode()
+    ).hexdigest()[:12]
+    name = "-".join(
+        [
+            "jax",
+            _distribution_version("ttavo_jax"),
+            "jax" + _distribution_version("jax"),
+            "jaxlib" + _distribution_version("jaxlib"),
+            "x64" if x64 else "x32",
+            digest,
+        ]
+    )
+    return root / name
+
+
+def enable_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache in :func:`compilation_cache_dir`.
+
+    For the ``ttavo`` command, before JAX is imported: sets the ``JAX_*`` environment
+    variables JAX reads at import (every compiled program is stored, however small
+    or quick to compile; the processes it starts inherit them). Does nothing and
+    returns None with ``TTAVO_NO_CACHE=1`` or if ``JAX_COMPILATION_CACHE_DIR`` is
+    already set (the user's own cache is kept). Returns the folder.
+    """
+    path = compilation_cache_dir()
+    if path is None or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(path)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
+    if "jax" in sys.modules:  # imported already: its config has read the variables
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path
+
+
+def _distribution_version(name: str) -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "none" if name != "ttavo_jax" else "0.1.0"
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_identity() -> str:
+    """The CPU's architecture, model and instruction-set flags (Linux), else what
+    :mod:`platform` knows."""
+    parts = [platform.machine(), platform.processor()]
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() in ("model name", "flags", "Features"):
+                    parts.append(value.strip())
+                if not line.strip() and len(parts) > 2:
+                    break  # the first processor is enough
+    except OSError:
+        pass
+    return "\n".join(parts)
 
 
 def determinism() -> str:

@@ -7,7 +7,9 @@ the parser stays cheap.
 
 One behaviour for every command: bad input anywhere (a file, an option, argparse's
 own checks) is one line ``error: FILE: KEY: message`` on stderr and exit code 2, with
-no traceback; Ctrl-C is one line ``interrupted`` and exit code 130.
+no traceback; Ctrl-C is one line ``interrupted`` and exit code 130 — for the ``ttavo``
+command at any moment (:mod:`ttavo_jax.cli.launch`), for :func:`main` called in a
+process wherever ``KeyboardInterrupt`` reaches it.
 """
 
 from __future__ import annotations
@@ -70,9 +72,24 @@ def _fail(err: ConfigError) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``ttavo`` console script; returns the exit code.
+    """``ttavo ARGV`` in this process; returns the exit code.
 
-    Applies :func:`ttavo_jax.runtime.deterministic_cpu` first, before JAX starts.
+    :func:`dispatch`, with Ctrl-C (``KeyboardInterrupt``) as one line ``interrupted``
+    and exit code 130. The ``ttavo`` command itself is
+    :func:`ttavo_jax.cli.launch.ttavo`.
+    """
+    try:
+        return dispatch(argv)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def dispatch(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run its command; returns the exit code.
+
+    Applies :func:`ttavo_jax.runtime.deterministic_cpu` first, before JAX starts. Bad
+    input is one line and exit code 2; ``KeyboardInterrupt`` is passed on.
     """
     from ttavo_jax.runtime import deterministic_cpu
 
@@ -91,6 +108,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK if code is None else int(code)
     except ConfigError as err:
         return _fail(err)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
