@@ -1,4 +1,11 @@
-"""Test configuration: float64, deterministic hypothesis, shared scenario builders.
+"""Test configuration: float64, deterministic hypothesis, shared compiled kernels,
+shared scenario builders.
+
+Compiled kernels are shared across test files and xdist workers through JAX's
+persistent compilation cache, in one temporary folder per test run (the controller
+creates it and hands it to its workers, and removes it at the end): ``jax/`` for the
+tests' own kernels, and ``cli/`` (``TTAVO_CACHE_DIR``, inherited by every ``ttavo``
+subprocess) for the command's.
 
 ``jax_numpy_rank_promotion`` is deliberately left at its default ("allow"): with
 "raise" the kernels fail, because several broadcast operands of different ranks
@@ -10,6 +17,11 @@ implicitly — ``geometry.to_body`` (scalar heading, batched vectors: (1,) with
 """
 
 from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +36,40 @@ jax.config.update("jax_enable_x64", True)
 from ttavo_jax.runtime import deterministic_cpu  # noqa: E402
 
 deterministic_cpu()
+
+CACHE_ROOT_KEY = "ttavo_cache_root"  # in xdist's workerinput
+
+
+def pytest_configure(config):
+    """The run's compilation caches, before any test module is imported."""
+    workerinput = getattr(config, "workerinput", None)
+    if workerinput is not None:  # an xdist worker: the controller's folder
+        root = Path(workerinput[CACHE_ROOT_KEY])
+    else:
+        root = Path(tempfile.mkdtemp(prefix="ttavo-test-cache-"))
+        config.stash[_OWN_ROOT] = root
+    config.stash[_ROOT] = root
+    jax.config.update("jax_compilation_cache_dir", str(root / "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    os.environ["TTAVO_CACHE_DIR"] = str(root / "cli")
+    os.environ.pop("TTAVO_NO_CACHE", None)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """xdist (controller): every worker uses this run's cache folder."""
+    node.workerinput[CACHE_ROOT_KEY] = str(node.config.stash[_ROOT])
+
+
+def pytest_unconfigure(config):
+    root = config.stash.get(_OWN_ROOT, None)
+    if root is not None:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+_ROOT = pytest.StashKey[Path]()
+_OWN_ROOT = pytest.StashKey[Path]()
 
 settings.register_profile(
     "ci",
