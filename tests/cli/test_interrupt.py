@@ -1,0 +1,131 @@
+"""Ctrl-C at any moment: every long ``ttavo`` command interrupted at seeded random
+moments (imports, compilation, running, writing; cache cold, warm or off) exits 130
+with the one line ``interrupted``, leaves only whole files, and a resumed sweep or
+tuning run gives the bytes of an uninterrupted one (``interrupt_harness``)."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from interrupt_harness import Command, check_command
+
+MOMENTS = 20  # per command, spread uniformly over its uninterrupted run
+
+SWEEP = """
+[sweep]
+name = "tiny"
+scenarios = 3
+seed = 0
+duration = 1.0
+dt = 0.1
+chunk_size = 2
+
+[generator]
+vessels = [1, 2]
+cpa_time = [2.0, 4.0]
+start_distance = 5.0
+
+[params]
+heading_samples = 12
+speed_samples = 3
+boundary_samples = 8
+depth_layers = 2
+
+[[grid]]
+planner = ["tta-vo", "basic-vo"]
+"""
+
+SCENARIO = """
+planner = "tta-vo"
+[scenario]
+duration = 3.0
+dt = 0.1
+[usv]
+position = [0.0, 0.0, 0.0]
+[hrov]
+position = [0.0, 0.0, -15.0]
+route = [[0.0, 0.0], [100.0, 0.0]]
+speed = 1.2
+[[obstacle]]
+length = 6.0
+beam = 3.0
+draft = 1.5
+speed = 0.6
+heading_deg = 180.0
+position = [30.0, 0.0, 0.0]
+"""
+
+TUNE = """
+[tune]
+name = "tiny"
+tune = ["weight_tracking", "release_threshold"]
+steps = 2
+batch_size = 2
+train_scenarios = 2
+validation_scenarios = 2
+validate_every = 1
+test_scenarios = 2
+duration = 2.0
+learning_rate = 0.2
+
+[generator]
+vessels = [1, 2]
+cpa_time = [2.0, 4.0]
+start_distance = 4.0
+
+[params]
+heading_samples = 12
+speed_samples = 3
+boundary_samples = 8
+depth_layers = 2
+tether_constraint = "soft"
+"""
+
+SWEEP_CMD = Command(
+    "sweep",
+    {"t.toml": SWEEP},
+    ("sweep", "t.toml", "--out", "{out}", "--no-progress"),
+    resume=("sweep", "t.toml", "--out", "{out}", "--no-progress", "--resume"),
+    reproducible=("results.csv", "report.md"),
+)
+COMMANDS = {
+    "sweep": SWEEP_CMD,
+    "simulate": Command(
+        "simulate",
+        {"s.toml": SCENARIO},
+        ("simulate", "s.toml", "--out", "{out}/t.npz", "--plot", "{out}/t.png"),
+    ),
+    "avoid": Command(
+        "avoid",
+        {"s.toml": SCENARIO},
+        ("avoid", "s.toml", "--json", "--out", "{out}/r.npz", "--plot", "{out}/r.png"),
+    ),
+    "tune": Command(
+        "tune",
+        {"tune.toml": TUNE},
+        ("tune", "tune.toml", "--out", "{out}", "--quiet"),
+        resume=("tune", "tune.toml", "--out", "{out}", "--quiet", "--resume"),
+        reproducible=("params.toml",),
+    ),
+    "bench": Command(
+        "bench",
+        {},
+        ("bench", "--batches", "1,4", "--steps", "10", "--repeats", "1")
+        + ("--numpy-scenarios", "1", "--save-json", "{out}/bench.json"),
+    ),
+    "paper": Command("paper", {}, ("paper", "--out", "{out}")),
+}
+
+
+def test_a_sweep_interrupted_early_and_late_resumes_to_the_same_bytes(tmp_path):
+    """The quick variant: two moments (imports or compilation, running or
+    writing), the cache cold then warm."""
+    check_command(SWEEP_CMD, tmp_path, [0.3, 0.8], modes=("cold", "warm"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_ctrl_c_at_any_moment(name, tmp_path):
+    moments = random.Random(f"issue-23-{name}").random
+    check_command(COMMANDS[name], tmp_path, sorted(moments() for _ in range(MOMENTS)))
