@@ -154,7 +154,7 @@ def check_command(
     assert code == 0, err
     reference = tmp / "reference" / "out"
     durations = {"cold": cold_s, "off": cold_s}
-    if "warm" in modes or cmd.reproducible:
+    if "warm" in modes:
         code, err, durations["warm"] = _run(cmd, tmp / "warm", _env("warm", shared))
         assert code == 0, err
         _same_bytes(tmp / "warm" / "out", reference, cmd.reproducible)

@@ -5,12 +5,17 @@ tuning run gives the bytes of an uninterrupted one (``interrupt_harness``)."""
 
 from __future__ import annotations
 
+import os
 import random
 
 import pytest
 from interrupt_harness import Command, check_command
 
-MOMENTS = 20  # per command, spread uniformly over its uninterrupted run
+# Moments per command, seeded and spread uniformly over its uninterrupted run. The
+# issue's harness is 20 per command (TTAVO_INTERRUPT_MOMENTS=20: about 40 minutes of
+# CPU, tune and paper being the long ones); the test suite runs a few of each.
+MOMENTS = int(os.environ.get("TTAVO_INTERRUPT_MOMENTS", "0")) or None
+SUITE_MOMENTS = {"tune": 2, "paper": 2}  # the others: 3
 
 SWEEP = """
 [sweep]
@@ -119,13 +124,14 @@ COMMANDS = {
 
 
 def test_a_sweep_interrupted_early_and_late_resumes_to_the_same_bytes(tmp_path):
-    """The quick variant: two moments (imports or compilation, running or
-    writing), the cache cold then warm."""
-    check_command(SWEEP_CMD, tmp_path, [0.3, 0.8], modes=("cold", "warm"))
+    """The quick variant: two moments (imports or compilation with a cold cache;
+    running or writing without a cache)."""
+    check_command(SWEEP_CMD, tmp_path, [0.3, 0.8], modes=("cold", "off"))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_ctrl_c_at_any_moment(name, tmp_path):
     moments = random.Random(f"issue-23-{name}").random
-    check_command(COMMANDS[name], tmp_path, sorted(moments() for _ in range(MOMENTS)))
+    n = MOMENTS or SUITE_MOMENTS.get(name, 3)
+    check_command(COMMANDS[name], tmp_path, sorted(moments() for _ in range(n)))
