@@ -36,7 +36,11 @@ from ttavo_jax.sim.rollout import rollout_batch
 
 GRID = dict(heading_samples=40, speed_samples=5, boundary_samples=36, depth_layers=4)
 EXAMPLES = ("examples/my_planner.py:PLANNER",)
-PLANNERS = tuple(BUILTIN) + EXAMPLES
+# rh-search costs ~60× a VO step and compiles slowly: marked slow (CI runs it).
+PLANNERS = tuple(
+    pytest.param(p, marks=pytest.mark.slow) if p == "rh-search" else p
+    for p in (*BUILTIN, *EXAMPLES)
+)
 K = 300  # steps of 0.1 s: the head-on vessel reaches the pair within them
 
 
