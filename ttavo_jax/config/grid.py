@@ -239,7 +239,8 @@ def _check_unique(ctx, prefix, label, point: Point, points, where) -> None:
                 f"point label {point.label!r} is also point {j}'s ({where[j]}): "
                 "labels must be unique (give the points distinct labels)",
             )
-        if (other.settings, other.traced) == (point.settings, point.traced):
+        same = (other.settings, other.traced, other.planner_params)
+        if same == (point.settings, point.traced, point.planner_params):
             raise ConfigError(
                 ctx,
                 key,
