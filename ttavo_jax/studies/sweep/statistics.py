@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
 from ttavo_jax.sim.spec import PARAM_DEFAULTS, STATIC_DEFAULTS
@@ -35,30 +36,27 @@ PAPER_SETTINGS: dict[str, Any] = {
 def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion (default 95 %).
 
-    center = (p + z²/2n)/(1 + z²/n), half = z/(1 + z²/n)·√(p(1−p)/n + z²/4n²).
-    Returns (nan, nan) for n = 0.
+    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``, with the exact
+    bounds 0 at k = 0 and 1 at k = n. Returns (nan, nan) for n = 0.
     """
     n = int(trials)
     if n <= 0:
         return math.nan, math.nan
-    p = successes / n
-    z2 = z * z
-    denom = 1 + z2 / n
-    center = (p + z2 / (2 * n)) / denom
-    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    lo = 0.0 if successes == 0 else max(0.0, center - half)  # exact bounds at 0, n
-    hi = 1.0 if successes == n else min(1.0, center + half)
+    k = int(successes)
+    level = 2 * float(stats.norm.cdf(z)) - 1  # z = Z95 → 0.95
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=level, method="wilson")
+    lo = 0.0 if k == 0 else max(0.0, float(ci.low))
+    hi = 1.0 if k == n else min(1.0, float(ci.high))
     return lo, hi
 
 
 def mcnemar_exact(b: int, c: int) -> float:
-    """Two-sided exact McNemar p-value of b vs c discordant pairs (binomial, ½)."""
-    n = b + c
+    """Two-sided exact McNemar p-value of b vs c discordant pairs: the binomial test
+    of b successes in b + c trials at ½ (``scipy.stats.binomtest``); 1 for b + c = 0."""
+    n = int(b) + int(c)
     if n == 0:
         return 1.0
-    k = min(b, c)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
-    return min(1.0, 2 * tail)
+    return float(stats.binomtest(int(b), n, 0.5).pvalue)
 
 
 @dataclasses.dataclass
