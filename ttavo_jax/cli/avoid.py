@@ -37,6 +37,12 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FIG.png", help="also write a figure")
     p.add_argument(
+        "--animate",
+        metavar="REF.gif",
+        help="also write an animation: the planner's run of the scenario beside the "
+        "reference (.gif; .mp4 needs ffmpeg)",
+    )
+    p.add_argument(
         "--set",
         action="append",
         metavar="NAME=VALUE",
@@ -55,7 +61,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``ttavo avoid``; ConfigError for bad input, before any computation."""
-    from ttavo_jax.cli.simulate import load_spec, output_paths
+    from ttavo_jax.cli.simulate import animation_path, load_spec, output_paths
     from ttavo_jax.io.trajectory import save_trajectory
     from ttavo_jax.studies.avoid import avoid_spec, reference_arrays, summary_record
     from ttavo_jax.studies.run import figure_bytes, reported_as, write_file
@@ -64,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.out:
         args.out = stem + "_reference.npz"
     out, plot, plot_format = output_paths(args, stem)
+    anim, anim_format = animation_path(args, ("--out", out), ("--plot", plot))
     sim, result = avoid_spec(spec, x64=x64, prove=not args.no_proof)
     arrays = reference_arrays(result, sim, spec)
     with reported_as(out, "--out"):
@@ -75,6 +82,12 @@ def run(args: argparse.Namespace) -> int:
             arrays, title=f"{Path(args.scenario).name}: {result.cls}"
         )
         write_file(plot, figure_bytes(fig, plot_format), "--plot")
+    if anim is not None:
+        from ttavo_jax.studies.avoid.figures import reference_animation
+
+        title = f"{Path(args.scenario).name}: {result.cls}"
+        data = reference_animation(spec, arrays, anim_format, x64, title)
+        write_file(anim, data, "--animate")
     record = summary_record(result)
     if args.json:
         print(json.dumps(record))
@@ -87,4 +100,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"reference trajectory written to {out}")
     if plot is not None:
         print(f"figure written to {plot}")
+    if anim is not None:
+        print(f"animation written to {anim}")
     return 0

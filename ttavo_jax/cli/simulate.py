@@ -58,6 +58,11 @@ def register(subparsers) -> None:
     )
     p.add_argument("--plot", metavar="FIG.png", help="also write a summary figure")
     p.add_argument(
+        "--animate",
+        metavar="RUN.gif",
+        help="also write an animation of the encounter (.gif; .mp4 needs ffmpeg)",
+    )
+    p.add_argument(
         "--x64",
         action="store_true",
         help="compute in float64 (a trajectory input reruns in its own precision)",
@@ -154,6 +159,22 @@ def output_paths(args: argparse.Namespace, stem: str):
     return out, plot, fmt
 
 
+def animation_path(args: argparse.Namespace, *taken: tuple[str, Path | None]):
+    """``(path, format)`` of ``--animate`` (``(None, None)`` without it), checked
+    before simulating: the format, the folder, and no other output's path."""
+    if not getattr(args, "animate", None):
+        return None, None
+    from ttavo_jax.studies.figures.animate import animation_format
+
+    path = Path(args.animate)
+    fmt = animation_format(path, "--animate")
+    check_writable(path, "--animate")
+    for option, other in taken:
+        if other is not None and path.resolve() == other.resolve():
+            raise ConfigError(str(path), "--animate", f"same path as {option}")
+    return path, fmt
+
+
 def list_builtins() -> int:
     from ttavo_jax.config.scenario import BUILTIN_PREFIX, builtin_scenarios
 
@@ -182,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
 
     spec, x64, stem = load_spec(args)
     out, plot, plot_format = output_paths(args, stem)
+    anim, anim_format = animation_path(args, ("--out", out), ("--plot", plot))
     start = time.perf_counter()
     sim, traj, summary = simulate_spec(spec, x64=x64)
     elapsed = time.perf_counter() - start
@@ -195,6 +217,12 @@ def run(args: argparse.Namespace) -> int:
             arrays, title=f"{Path(str(args.scenario)).name}, {spec.planner}"
         )
         write_file(plot, figure_bytes(fig, plot_format), "--plot")
+    if anim is not None:
+        from ttavo_jax.studies.figures.animate import animation_bytes
+
+        title = f"{Path(str(args.scenario)).name}, {spec.planner}"
+        data = animation_bytes([(spec.planner, arrays)], anim_format, title)
+        write_file(anim, data, "--animate")
     if args.json:
         record = {
             "scenario": str(args.scenario),
@@ -207,9 +235,13 @@ def run(args: argparse.Namespace) -> int:
             "figure": None if plot is None else str(plot),
             "metrics": summary,
         }
+        if anim is not None:
+            record["animation"] = str(anim)
         print(json.dumps(record))
         return 0
     _print_text(args, spec, sim, summary, elapsed, out, plot)
+    if anim is not None:
+        print(f"animation written to {anim}")
     return 0
 
 

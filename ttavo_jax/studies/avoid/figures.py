@@ -70,17 +70,15 @@ def _plan_panel(ax, ref: Mapping[str, Any], run: Mapping[str, Any], title: str) 
     ax.set_xlabel("x [m]")
 
 
-def failures_figure(result: Any, point: int, scenarios: list[int]):
-    """Small multiples: a sweep point's trajectory beside the reference trajectory,
-    for the encounters ``scenarios`` (recomputed here: rollout and classification).
+def failure_runs(result: Any, point: int, s: int) -> tuple[dict, dict]:
+    """The planner's run and the reference trajectory of a sweep's encounter ``s``
+    under point ``point``, recomputed (rollout and classification) as trajectory
+    arrays of the active obstacles: ``(planner, reference)``.
 
     Args:
-        result: a finished :class:`~ttavo_jax.studies.sweep.engine.SweepResult`.
-        point: the point index j.
-        scenarios: encounter indices (each avoidable, unsafe for point j).
+        result: a finished :class:`~ttavo_jax.studies.sweep.result.SweepResult`.
     """
     import jax
-    from matplotlib.figure import Figure
 
     from ttavo_jax.avoid.classify import classify
     from ttavo_jax.sim.rollout import rollout
@@ -89,27 +87,82 @@ def failures_figure(result: Any, point: int, scenarios: list[int]):
 
     sweep = result.sweep
     p = sweep.points[point]
-    fig = Figure(figsize=(4.2 * len(scenarios), 4.0), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(1, len(scenarios)))
     with jax.enable_x64(sweep.dtype == "float64"):
         params = p.params(jax.numpy.dtype(sweep.dtype))
-        for ax, s in zip(axes, scenarios, strict=True):
-            scen = take(result.scenarios, s)
-            traj, _ = rollout(p.config(), params, scen, sweep.n_steps, p.model)
-            ref = classify(
-                p.config(),
-                params,
-                scen,
-                sweep.n_steps,
-                p.model,
-                key=jax.random.key(int(s)),
-                prove=False,
-            ).reference
-            active = np.asarray(scen.obstacles.active)
-            p_obs = obstacle_tracks(scen, ref["t"])["p_obs"][:, active]
-            ref = dict(ref, p_obs=p_obs)
-            run = {"p_usv": np.asarray(traj.p_usv)}
-            _plan_panel(ax, ref, run, f"scenario {s}: {p.label} vs reference")
+        scen = take(result.scenarios, s)
+        traj, _ = rollout(p.config(), params, scen, sweep.n_steps, p.model)
+        ref = classify(
+            p.config(),
+            params,
+            scen,
+            sweep.n_steps,
+            p.model,
+            key=jax.random.key(int(s)),
+            prove=False,
+        ).reference
+    obs = scen.obstacles
+    active = np.asarray(obs.active)
+    dims = np.stack([np.asarray(obs.length), np.asarray(obs.beam)], -1)[active]
+    tracks = obstacle_tracks(scen, ref["t"])
+    reference = dict(ref, p_obs=tracks["p_obs"][:, active], obs_dims=dims)
+    reference["psi_obs"] = tracks["psi_obs"][:, active]
+    reference["r_tether"] = np.asarray(ref["r_tether"])[:, active]
+    planner = {
+        k: np.asarray(getattr(traj, k))
+        for k in ("t", "p_usv", "p_hrov", "p_obs", "psi_obs", "r_tether")
+    }
+    for k in ("p_obs", "psi_obs", "r_tether"):
+        planner[k] = planner[k][:, active]
+    planner["obs_dims"] = dims
+    return planner, reference
+
+
+def failures_figure(
+    result: Any, point: int, scenarios: list[int], runs: Mapping | None = None
+):
+    """Small multiples: a sweep point's trajectory beside the reference trajectory,
+    for the encounters ``scenarios`` (recomputed here: rollout and classification).
+
+    Args:
+        result: a finished :class:`~ttavo_jax.studies.sweep.result.SweepResult`.
+        point: the point index j.
+        scenarios: encounter indices (each avoidable, unsafe for point j).
+        runs: scenario → :func:`failure_runs` already computed (the others are).
+    """
+    from matplotlib.figure import Figure
+
+    label = result.sweep.points[point].label
+    fig = Figure(figsize=(4.2 * len(scenarios), 4.0), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(scenarios)))
+    for ax, s in zip(axes, scenarios, strict=True):
+        run, ref = (runs or {}).get(s) or failure_runs(result, point, s)
+        _plan_panel(ax, ref, run, f"scenario {s}: {label} vs reference")
     axes[0].set_ylabel("y [m]")
     axes[0].legend(fontsize=8)
     return fig
+
+
+def failure_animation(
+    result: Any, point: int, s: int, runs: Mapping | None = None, fmt: str = "gif"
+) -> bytes:
+    """The animation of encounter ``s``: point ``point``'s run beside the reference."""
+    from ttavo_jax.studies.figures.animate import animation_bytes
+
+    run, ref = (runs or {}).get(s) or failure_runs(result, point, s)
+    label = result.sweep.points[point].label
+    panels = [(f"planner ({label})", run), ("reference", ref)]
+    return animation_bytes(panels, fmt, title=f"scenario {s}")
+
+
+def reference_animation(
+    spec: Any, reference: Mapping[str, Any], fmt: str, x64: bool, title: str = ""
+) -> bytes:
+    """``ttavo avoid --animate``: the planner's run of ``spec`` (simulated here)
+    beside the reference trajectory ``reference`` (trajectory arrays)."""
+    from ttavo_jax.studies.figures.animate import animation_bytes
+    from ttavo_jax.studies.run.simulate import run_arrays, simulate_spec
+
+    sim, traj, summary = simulate_spec(spec, x64=x64)
+    planner = run_arrays(traj, sim, spec, summary, x64=x64)
+    panels = [(f"planner ({spec.planner})", planner), ("reference", reference)]
+    return animation_bytes(panels, fmt, title=title)

@@ -41,6 +41,7 @@ from ttavo_jax.studies.sweep.statistics import (
 
 MAX_ATTEMPTS = 8
 FAILURE_FIGURES = 3
+ANIMATION_KEY = "avoid_animation_"  # report figure keys of the failures' animations
 
 
 def _point_physical(sweep: Any, j: int) -> tuple[Any, Any, str]:
@@ -281,6 +282,10 @@ def avoidability_section(
     ]
     if "avoid_failures" in c.figures:
         lines += ["", f"![planner beside the reference]({c.figures['avoid_failures']})"]
+    for key, name in c.figures.items():
+        if key.startswith(ANIMATION_KEY):
+            s = key[len(ANIMATION_KEY) :]
+            lines += ["", f"![scenario {s}, planner beside the reference]({name})"]
     return lines + [""]
 
 
@@ -366,18 +371,42 @@ def sections(record: Mapping[str, Any]) -> list[report.Section]:
 
 
 def failure_figures(result: Any):
-    """A report figure maker: planner vs reference for the worst failures."""
+    """A report figure maker: planner vs reference for the worst failures, as one
+    PNG of the three and an animation of each (both from one recomputation)."""
+    runs: dict[int, tuple] = {}
 
     def maker(inputs: ReportInputs, stats) -> dict:
         if "avoidability" not in inputs.extra:
             return {}
         j = reference_point(inputs)
-        worst = worst_failures(inputs, j, FAILURE_FIGURES)
-        if not len(worst):
+        worst = [int(s) for s in worst_failures(inputs, j, FAILURE_FIGURES)]
+        if not worst:
             return {}
-        from ttavo_jax.studies.avoid.figures import failures_figure
+        from ttavo_jax.studies.avoid import figures
 
-        draw = functools.partial(failures_figure, result, j, list(worst))
-        return {"avoid_failures": ("avoid_failures.png", draw)}
+        def recomputed() -> dict[int, tuple]:
+            for s in worst:
+                if s not in runs:
+                    runs[s] = figures.failure_runs(result, j, s)
+            return runs
+
+        out = {
+            "avoid_failures": (
+                "avoid_failures.png",
+                lambda: figures.failures_figure(result, j, worst, recomputed()),
+            )
+        }
+        for s in worst:
+            out[f"{ANIMATION_KEY}{s}"] = (
+                f"avoid_failure_{s}.gif",
+                functools.partial(_animation, result, j, s, recomputed),
+            )
+        return out
 
     return maker
+
+
+def _animation(result: Any, j: int, s: int, recomputed) -> bytes:
+    from ttavo_jax.studies.avoid.figures import failure_animation
+
+    return failure_animation(result, j, s, recomputed())

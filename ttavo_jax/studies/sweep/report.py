@@ -478,13 +478,18 @@ def write_report(
     sections: Sequence[Section] = SECTIONS,
     figures: Sequence[FigureMaker] = FIGURES,
 ) -> None:
-    """Write ``report.md`` and its PNG figures into folder ``out`` (atomically)."""
+    """Write ``report.md`` and its figures into folder ``out`` (atomically): PNGs of
+    the ``Figure`` each maker's factory draws, or the bytes it returns (animations)."""
     out = Path(out)
     stats = point_stats(inputs)
     files: dict[str, str] = {}
     for maker in figures:
         for key, (name, draw) in maker(inputs, stats).items():
-            fig.save_png(draw(), out / name)
+            drawn = draw()
+            if isinstance(drawn, bytes):
+                atomic_write(out / name, drawn)
+            else:
+                fig.save_png(drawn, out / name)
             files[key] = name
     text = report_text(inputs, files, sections) + "\n"
     atomic_write(out / "report.md", text.encode())
