@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 from ttavo_jax.config.kit import ConfigError
 
@@ -165,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
     from ttavo_jax.studies.sweep import run_sweep
 
     out = Path(args.out) if args.out else Path("sweep_out") / sweep.name
+    start = time.perf_counter()
     try:
         # The sweep is validated (pure Python, no JAX computation so far): start the
         # multi-process runtime before anything touches a device.
@@ -186,18 +188,25 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_OK
-    print(_done_line(result, out), file=sys.stderr)
+    print(_done_line(result, out, time.perf_counter() - start))
     return EXIT_OK
 
 
-def _done_line(result, out) -> str:
+def _done_line(result, out, wall_s: float) -> str:
+    """The closing line (stdout): the sweep's wall time from the start of the runs to
+    the last output (classification included), then the runs' own time and rate."""
     sweep, t = result.sweep, result.timing
     rate = [g["runs_per_s"] for g in t["groups"] if g["runs_per_s"]]
     scale = t["num_processes"] > 1 or len(t["devices"]) > 1
+    parts = [f"runs {t['total_s']:.1f} s"]
+    if rate:
+        parts[0] += f" at {min(rate):.1f}–{max(rate):.1f} runs/s"
+    if "avoidability_s" in t:
+        parts.append(f"classification {t['avoidability_s']:.1f} s")
     return (
         f"sweep {sweep.name!r}: {len(sweep.points)} point(s) × {sweep.scenarios} "
-        f"scenario(s), {sweep.n_steps} steps each, {t['total_s']:.1f} s"
-        + (f" ({min(rate):.1f}–{max(rate):.1f} runs/s)" if rate else "")
+        f"scenario(s), {sweep.n_steps} steps each, {wall_s:.1f} s wall "
+        f"({', '.join(parts)})"
         + (
             f" on {t['num_processes']} process(es) × {len(t['devices'])} device(s)"
             if scale
