@@ -104,6 +104,15 @@ def chunk_function(config: Config, model: str, n_steps: int, capacity: int):
     return jax.jit(run)
 
 
+def _uniform_params(sweep, dtype) -> list[Params]:
+    """Every point's Params, with one set of plug-in keys (``Params.planner``) so that
+    they stack: a key a point's planner does not declare is 0 there (never read)."""
+    points = [p.params(dtype) for p in sweep.points]
+    keys = sorted({k for p in points for k in p.planner})
+    zero = jax.numpy.zeros((), dtype)
+    return [p.replace(planner={k: p.planner.get(k, zero) for k in keys}) for p in points]
+
+
 def _take(tree: Any, index: np.ndarray) -> Any:
     return jax.tree.map(lambda x: x[index], tree)
 
@@ -372,7 +381,7 @@ def _execute(sweep, out: Path, resume: bool, progress: bool, devices, prov):
             bar = _progress_bar(sweep, sum(len(ch[2]) for ch in mine), done)
         timing = _session(sweep, devices, prov, done)
         dtype = jax.numpy.dtype(sweep.dtype)
-        params_all = _stack([p.params(dtype) for p in sweep.points])
+        params_all = _stack(_uniform_params(sweep, dtype))
         todo = [ch for ch in mine if ch[:2] not in results]
         runner = _ChunkRunner(sweep, out, todo, (params_all, scen), results, bar)
         timing["groups"] = runner.run(devices)
