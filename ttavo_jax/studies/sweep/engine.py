@@ -110,7 +110,9 @@ def _uniform_params(sweep, dtype) -> list[Params]:
     points = [p.params(dtype) for p in sweep.points]
     keys = sorted({k for p in points for k in p.planner})
     zero = jax.numpy.zeros((), dtype)
-    return [p.replace(planner={k: p.planner.get(k, zero) for k in keys}) for p in points]
+    return [
+        p.replace(planner={k: p.planner.get(k, zero) for k in keys}) for p in points
+    ]
 
 
 def _take(tree: Any, index: np.ndarray) -> Any:
