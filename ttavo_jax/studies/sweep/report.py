@@ -23,6 +23,7 @@ from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.sim.encounters import ENCOUNTER_TYPES
 from ttavo_jax.sim.spec import PARAM_DEFAULTS
 from ttavo_jax.studies.sweep import figures as fig
+from ttavo_jax.studies.sweep.checks import checks_section
 from ttavo_jax.studies.sweep.statistics import (
     MARGINAL,
     PAPER_SETTINGS,
@@ -409,37 +410,6 @@ def provenance_section(c: Context) -> list[str]:
         "timing.json; the configuration: sweep.json.*",
         "",
     ]
-
-
-def checks_section(c: Context) -> list[str]:
-    """Runs whose planner gave a non-finite command (invalid) or broke a limit
-    (clipped by the simulator; docs/planners.md). Empty when there are none."""
-    checks = c.inputs.checks or {}
-    errors = np.asarray(checks.get("planner_error", -1))
-    limits = np.asarray(checks.get("limit_violations", 0))
-    if not (np.any(errors >= 0) or np.any(limits > 0)):
-        return []
-    shape = c.inputs.safe.shape
-    errors, limits = np.broadcast_to(errors, shape), np.broadcast_to(limits, shape)
-    lines = ["## Planner errors and limit violations", ""]
-    lines += [
-        "The simulator enforces every command (docs/planners.md): a non-finite "
-        "command stops the USV and makes the run invalid (never safe); a speed or "
-        "tether command outside the limits is clipped and counted.",
-        "",
-        "| point | invalid runs (first bad step) | runs with clipped commands "
-        "| clipped steps |",
-        "|---|---|---|---|",
-    ]
-    for j, label in enumerate(c.inputs.labels):
-        bad = np.flatnonzero(errors[j] >= 0)
-        listed = ", ".join(f"{s} (step {errors[j, s]})" for s in bad[:10])
-        more = f" … {bad.size - 10} more" if bad.size > 10 else ""
-        lines.append(
-            f"| `{label}` | {bad.size}{': ' + listed + more if bad.size else ''} "
-            f"| {int(np.sum(limits[j] > 0))} | {int(np.sum(limits[j]))} |"
-        )
-    return lines + [""]
 
 
 SECTIONS: tuple[Section, ...] = (
