@@ -1,6 +1,6 @@
 """Tables of docs/results/dynamics.md from a ``ttavo sweep sweeps/dynamics.toml`` run.
 
-Usage: ``python sweeps/dynamics_table.py OUT_DIR [SWEEP.toml]`` (the sweep's ``--out``).
+Usage: ``python -m ttavo_jax.studies.sweep.dynamics_table OUT_DIR [SWEEP.toml]`` (the sweep's ``--out``).
 Reads ``OUT_DIR/results.csv`` (or, given the sweep file, the chunks and the avoidability
 caches of an unfinished classification) and prints, as Markdown:
 
@@ -16,7 +16,7 @@ import csv
 import sys
 from collections import defaultdict
 
-from ttavo_jax.studies.statistics import mcnemar_exact, wilson_interval
+from ttavo_jax.studies.sweep.statistics import mcnemar_exact, wilson_interval
 
 MODELS = ("kinematic", "first-order", "3dof")
 
@@ -39,8 +39,8 @@ def load_partial(out_dir: str, sweep_file: str):
     import numpy as np
 
     from ttavo_jax.config.sweep import load_sweep
-    from ttavo_jax.studies.avoid_batch import reconcile
-    from ttavo_jax.studies.sweep_avoid import physical_groups
+    from ttavo_jax.studies.avoid.batch import reconcile
+    from ttavo_jax.studies.sweep.avoid import physical_groups
 
     sweep = load_sweep(sweep_file)
     n_p, n_s = len(sweep.points), sweep.scenarios

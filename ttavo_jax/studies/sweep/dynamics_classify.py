@@ -1,6 +1,6 @@
 """Classify one physical setting (USV model) of a sweep into its avoidability cache.
 
-Usage: ``python sweeps/dynamics_classify.py SWEEP.toml OUT_DIR MODEL``. Runs the sweep's
+Usage: ``python -m ttavo_jax.studies.sweep.dynamics_classify SWEEP.toml OUT_DIR MODEL``. Runs the sweep's
 own classification (``studies.avoid_batch.classify_batch``, the same cache file
 ``OUT_DIR/avoidability_<g>.npz`` and digest as ``ttavo sweep``) for the physical setting
 whose model is MODEL, encounters in order, saved every 25. Several settings can so be
@@ -15,9 +15,9 @@ from pathlib import Path
 
 from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.runtime import deterministic_cpu
-from ttavo_jax.studies.avoid_batch import classify_batch, digest_of, physical_key
-from ttavo_jax.studies.sweep import generate_scenarios
-from ttavo_jax.studies.sweep_avoid import _point_physical, physical_groups
+from ttavo_jax.studies.avoid.batch import classify_batch, digest_of, physical_key
+from ttavo_jax.studies.sweep.avoid import _point_physical, physical_groups
+from ttavo_jax.studies.sweep.engine import generate_scenarios
 
 
 def main(path: str, out: str, model: str) -> None:
