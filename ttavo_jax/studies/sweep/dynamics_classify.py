@@ -1,6 +1,7 @@
 """Classify one physical setting (USV model) of a sweep into its avoidability cache.
 
-Usage: ``python -m ttavo_jax.studies.sweep.dynamics_classify SWEEP.toml OUT_DIR MODEL``. Runs the sweep's
+Usage: ``python -m ttavo_jax.studies.sweep.dynamics_classify SWEEP.toml OUT_DIR
+MODEL``. Runs the sweep's
 own classification (``studies.avoid_batch.classify_batch``, the same cache file
 ``OUT_DIR/avoidability_<g>.npz`` and digest as ``ttavo sweep``) for the physical setting
 whose model is MODEL, encounters in order, saved every 25. Several settings can so be

@@ -1,6 +1,7 @@
 """Tables of docs/results/dynamics.md from a ``ttavo sweep sweeps/dynamics.toml`` run.
 
-Usage: ``python -m ttavo_jax.studies.sweep.dynamics_table OUT_DIR [SWEEP.toml]`` (the sweep's ``--out``).
+Usage: ``python -m ttavo_jax.studies.sweep.dynamics_table OUT_DIR [SWEEP.toml]``
+(the sweep's ``--out``).
 Reads ``OUT_DIR/results.csv`` (or, given the sweep file, the chunks and the avoidability
 caches of an unfinished classification) and prints, as Markdown:
 
