@@ -27,10 +27,12 @@ from jax.test_util import check_grads
 
 from ttavo_jax.config.scenario import parse_scenario
 from ttavo_jax.core import geometry
+from ttavo_jax.core.loop import initial_usv, observe
 from ttavo_jax.core.soft_rollout import soft_rollout
 from ttavo_jax.core.tether import tether_excess
 from ttavo_jax.core.types import Config, Params
-from ttavo_jax.planners.tta_vo import soft
+from ttavo_jax.planners.registry import for_config
+from ttavo_jax.planners.tta_vo import relaxation, soft
 from ttavo_jax.planners.tta_vo.planner import (
     evade,
     plan_step,
@@ -301,13 +303,39 @@ def short():
 
 def test_rollout_step_is_checkpointed(short):
     config, params, scenario, n_steps = short
-    temps = Temperatures.create(jnp.float64)
+    planner = relaxation.configured(config)
+    own = {k: jnp.asarray(v, jnp.float64) for k, v in planner.defaults().items()}
+    params = params.replace(planner=own)
 
     def f(p):
-        return soft_rollout(config, p, temps, scenario, 4)[0]
+        return soft_rollout(planner, config, p, scenario, 4)[0]
 
     text = str(jax.make_jaxpr(jax.grad(f))(params))
     assert "checkpoint" in text or "remat" in text
+
+
+def test_relaxation_planner_is_the_soft_step(short):
+    """TTA-VO's relaxation (the planner ``ttavo tune`` differentiates) is
+    ``soft_plan_step`` with the temperatures of ``params.planner``."""
+    config, params, scenario, _ = short
+    hard = for_config(config)
+    relax = hard.relaxation
+    assert not hard.differentiable and relax.differentiable
+    assert relax is relaxation.configured(config)  # cached: one compilation
+    assert [p.name for p in relax.params] == list(relaxation.NAMES)
+    temps = Temperatures.create(jnp.float64, cost=0.01)
+    own = {k: getattr(temps, k) for k in relaxation.NAMES}
+    length = params.tether_length_nominal
+    obs, _ = observe(scenario, initial_usv(scenario), 0.0 * scenario.dt, 0, length)
+    memory = relax.init(params, obs)
+    cmd, nxt = relax.step(params.replace(planner=own), obs, memory, DT)
+    want, want_nxt = soft_plan_step(config, params, temps, obs, memory, DT)
+    np.testing.assert_array_equal(cmd.speed, want.speed_cmd)
+    np.testing.assert_array_equal(cmd.heading, want.heading_cmd)
+    np.testing.assert_array_equal(cmd.tether_length, want.tether_length)
+    np.testing.assert_array_equal(cmd.diagnostics["p_emergency"], want.p_emergency)
+    for a, b in zip(jax.tree.leaves(nxt), jax.tree.leaves(want_nxt), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_log1mexp_is_stable():

@@ -28,7 +28,7 @@ from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.params import apply_overrides, load_params_file
 from ttavo_jax.config.scenario import load_scenario
 from ttavo_jax.config.sweep import load_sweep
-from ttavo_jax.config.tune import load_tune
+from ttavo_jax.config.tune import differentiable_planner, load_tune
 from ttavo_jax.core import soft_rollout
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim.build import build
@@ -127,11 +127,11 @@ def _fake_value(raw, scenarios):
     return jnp.sum((raw - 0.3) ** 2) + 1.0, info
 
 
-def fake_objective(config, transforms, base, raw, temps, scenarios, *static):
+def fake_objective(planner, config, transforms, base, raw, scenarios, *static):
     return _fake_value(raw, scenarios)
 
 
-def fake_objective_and_grad(config, transforms, base, raw, temps, scenarios, *static):
+def fake_objective_and_grad(planner, config, transforms, base, raw, scenarios, *static):
     return _fake_value(raw, scenarios), 2.0 * (raw - 0.3)
 
 
@@ -401,16 +401,16 @@ def test_objective_gradient_matches_finite_differences(tiny_run):
     _, _, cfg = tiny_run
     dtype = jnp.float64
     with jax.enable_x64(True):
-        base = cfg.start_params(dtype)
+        base = cfg.soft_params(dtype)
         config = windowed(cfg.config, base)
-        temps = cfg.temps(dtype)
+        planner = differentiable_planner(config)
         transforms = cfg.transforms()
         scen, _ = tune.encounter_batch(cfg, cfg.seed, cfg.batch_size, dtype)
         static = (cfg.n_steps, cfg.model, cfg.objective)
 
         def run(raw):
             (value, _), grad = tune.objective_and_grad(
-                config, transforms, base, raw, temps, scen, *static
+                planner, config, transforms, base, raw, scen, *static
             )
             return float(value), np.asarray(grad)
 

@@ -4,8 +4,9 @@ A tuning file (TOML; the built-in default is the package file
 ``ttavo_jax/config/defaults/tune.toml``, :func:`default_text`) has these tables, every
 key optional (docs/files.md lists each key and its check):
 
-* ``[tune]``: ``name``, ``tune`` (the parameters to optimise, docs/method.md §4 keys
-  among :data:`TUNABLE`), ``steps``, ``optimizer`` (:data:`OPTIMIZERS`),
+* ``[tune]``: ``name``, ``tune`` (the parameters to optimise: docs/method.md §4 keys
+  among :data:`TUNABLE`, or the planner's own declared parameters), ``steps``,
+  ``optimizer`` (:data:`OPTIMIZERS`),
   ``learning_rate``, ``gradient_clip``, ``batch_size``, ``train_scenarios``,
   ``validation_scenarios``, ``validate_every``, ``test_scenarios``, ``seed`` /
   ``validation_seed`` / ``test_seed`` (the three encounter sets are drawn from
@@ -15,9 +16,15 @@ key optional (docs/files.md lists each key and its check):
   avoidability, docs/avoidability.md; the evaluation then reports both);
 * ``[generator]``: encounter generator settings, as in a sweep file;
 * ``[params]``: the starting point — docs/method.md §4 keys (static ones too: the
-  planner variant and extensions under which the tuning runs) and ``planner``;
-* ``[bounds]``: ``key = [low, high]``, optimise that key inside (low, high);
-* ``[temperatures]``: :class:`ttavo_jax.planners.tta_vo.soft.Temperatures`;
+  planner variant and extensions under which the tuning runs) and ``planner`` (any
+  planner reference whose planner is ``differentiable`` or declares a
+  ``relaxation``, docs/planners.md);
+* ``[planner_params]``: the start of the planner's own parameters (its declared
+  defaults otherwise);
+* ``[bounds]``: ``key = [low, high]``, optimise that key inside (low, high); a
+  planner's own key defaults to its declared bounds;
+* ``[temperatures]``: :class:`ttavo_jax.planners.tta_vo.soft.Temperatures`, the
+  parameters of TTA-VO's relaxation (only for a planner tuned through one);
 * ``[objective]``: :class:`ttavo_jax.core.soft_rollout.Objective`.
 
 Parameters stay valid because the optimiser works on unconstrained raw values θ
@@ -47,7 +54,10 @@ from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.sweep import parse_sweep
 from ttavo_jax.core import soft_rollout
-from ttavo_jax.core.types import MODELS, STATIC_KEYS, Config, Params
+from ttavo_jax.core.types import MODELS, PARAM_KEYS, STATIC_KEYS, Config, Params
+from ttavo_jax.planners.api import Planner
+from ttavo_jax.planners.registry import for_config
+from ttavo_jax.planners.registry import load as load_planner
 from ttavo_jax.planners.tta_vo import soft
 from ttavo_jax.sim.encounters import EncounterSpec
 
@@ -91,7 +101,7 @@ class Transform:
     """Map between a parameter value and its unconstrained raw value θ.
 
     Attributes:
-        key: docs/method.md §4 name.
+        key: docs/method.md §4 name, or the planner's own parameter name.
         kind: ``"log"`` (p = start·e^θ) or ``"interval"`` (p = lo + (hi − lo)σ(θ)).
         start: the starting value (θ = 0 for ``log``).
         low, high: the interval (``interval`` only).
@@ -121,11 +131,13 @@ def make_transforms(
     keys: Sequence[str],
     start: Mapping[str, float],
     bounds: Mapping[str, tuple[float, float]],
+    rules: Mapping[str, str | tuple[float, float]] = TUNABLE,
 ) -> tuple[Transform, ...]:
-    """Transforms of the tuned ``keys`` from their start values and bounds."""
+    """Transforms of the tuned ``keys`` from their start values and bounds
+    (``rules``: each key's default transform where ``bounds`` has none)."""
     out = []
     for key in keys:
-        rule = bounds.get(key, TUNABLE[key])
+        rule = bounds.get(key, rules[key])
         value = float(start[key])
         if rule == "log":
             out.append(Transform(key, "log", value if value > 0 else ZERO_START))
@@ -138,11 +150,31 @@ def make_transforms(
 def params_from_raw(
     base: Params, transforms: Sequence[Transform], raw: jax.Array
 ) -> Params:
-    """``base`` with the tuned keys replaced by their values at θ = ``raw`` (T,)."""
-    values = {
-        t.key: t.value(raw[i]).astype(raw.dtype) for i, t in enumerate(transforms)
-    }
-    return base.replace(**values)
+    """``base`` with the tuned keys replaced by their values at θ = ``raw`` (T,): §4
+    keys as fields, a planner's own keys in ``params.planner``."""
+    values, own = {}, dict(base.planner)
+    for i, t in enumerate(transforms):
+        value = t.value(raw[i]).astype(raw.dtype)
+        if t.key in PARAM_KEYS:
+            values[t.key] = value
+        else:
+            own[t.key] = value
+    return base.replace(planner=own, **values)
+
+
+def tuned_value(params: Params, key: str) -> jax.Array:
+    """The value of a tuned key in ``params`` (a §4 field or a planner's own)."""
+    return getattr(params, key) if key in PARAM_KEYS else params.planner[key]
+
+
+def own_rule(spec: Any) -> str | tuple[float, float] | None:
+    """The default transform of a planner's declared parameter (a ParamSpec): its
+    bounds when both are finite, ``log`` for [0, ∞), None otherwise."""
+    if math.isfinite(spec.lower) and math.isfinite(spec.upper):
+        return (float(spec.lower), float(spec.upper))
+    if spec.lower == 0 and spec.upper == math.inf:
+        return "log"
+    return None
 
 
 # --------------------------------------------------------------------------------------
@@ -177,6 +209,7 @@ class TuneConfig:
     planner: str
     config: Config
     start: tuple[tuple[str, float], ...]  # every traced docs/method.md §4 value
+    planner_start: tuple[tuple[str, float], ...]  # the planner's own parameters
     static: tuple[tuple[str, Any], ...]  # the static docs/method.md §4 keys
     file_params: tuple[tuple[str, Any], ...]  # the [params] table as given
     bounds: tuple[tuple[str, tuple[float, float]], ...]
@@ -184,6 +217,7 @@ class TuneConfig:
     objective: soft_rollout.Objective
     text: str  # the TOML source (tune.toml of the outputs)
     encounters: str = "all"  # "avoidable": train/validate on avoidable ones only
+    rules: tuple[tuple[str, Any], ...] = ()  # default transforms of own tuned keys
 
     @property
     def n_steps(self) -> int:
@@ -191,16 +225,57 @@ class TuneConfig:
         return int(round(self.duration / self.dt))
 
     def transforms(self) -> tuple[Transform, ...]:
-        return make_transforms(self.tune, dict(self.start), dict(self.bounds))
+        return make_transforms(
+            self.tune,
+            self.start_values(),
+            dict(self.bounds),
+            {**TUNABLE, **dict(self.rules)},
+        )
+
+    def start_values(self) -> dict[str, float]:
+        """Every start value by key: §4 and the planner's own."""
+        return {**dict(self.start), **dict(self.planner_start)}
 
     def start_params(self, dtype: Any) -> Params:
-        return Params.create(dtype, **dict(self.start))
+        """The start point of the planner itself (what the hard evaluation runs)."""
+        return Params.create(dtype, dict(self.planner_start), **dict(self.start))
+
+    def soft_params(self, dtype: Any) -> Params:
+        """The start point of the differentiated planner
+        (:func:`differentiable_planner`): the relaxation's parameters (the
+        ``[temperatures]``) or the planner's own ones in ``params.planner``."""
+        relax = differentiable_planner(self.config)
+        own = {**relax.defaults(), **dict(self.planner_start)}
+        declared = {p.name for p in relax.params}
+        own.update({k: v for k, v in self.temperatures if k in declared})
+        return Params.create(dtype, own, **dict(self.start))
 
     def temps(self, dtype: Any) -> soft.Temperatures:
         return soft.Temperatures.create(dtype, **dict(self.temperatures))
 
 
-_TOP_KEYS = ("tune", "generator", "params", "bounds", "temperatures", "objective")
+def differentiable_planner(config: Config) -> Planner:
+    """``config.planner`` if it is differentiable, else its relaxation (configured
+    with ``config``); ValueError if it has neither (the file check reports it)."""
+    planner = for_config(config)
+    if not planner.differentiable:
+        planner = planner.relaxation
+        if planner is None:
+            raise ValueError(f"planner {config.planner!r} is not differentiable")
+        if planner.configure is not None:
+            planner = planner.configure(config)
+    return planner
+
+
+_TOP_KEYS = (
+    "tune",
+    "generator",
+    "params",
+    "planner_params",
+    "bounds",
+    "temperatures",
+    "objective",
+)
 _TUNE_KEYS = (
     "name",
     "tune",
@@ -225,17 +300,20 @@ _TUNE_KEYS = (
 )
 
 
-def _tuned_keys(file: str, keys: Any) -> tuple[str, ...]:
+def _tuned_keys(file: str, keys: Any, own: Sequence[str] = ()) -> tuple[str, ...]:
+    """The ``tune.tune`` list: §4 keys of :data:`TUNABLE` or ``own`` (the planner's
+    declared parameters)."""
     if not isinstance(keys, list) or not keys:
         raise ConfigError(
             file, "tune.tune", "must be a non-empty array of parameter names"
         )
+    allowed = (*TUNABLE, *own)
     for j, key in enumerate(keys):
-        if not isinstance(key, str) or key not in TUNABLE:
+        if not isinstance(key, str) or key not in allowed:
             raise ConfigError(
                 file,
                 f"tune.tune[{j}]",
-                f"{key!r} is not tunable (choose from {', '.join(TUNABLE)})",
+                f"{key!r} is not tunable (choose from {', '.join(allowed)})",
             )
     if len(set(keys)) != len(keys):
         raise ConfigError(file, "tune.tune", "lists a parameter twice")
@@ -284,7 +362,7 @@ def _tune_table(file: str, raw: Any, defaults: Mapping[str, Any]) -> dict[str, A
     t = {**defaults, **raw}
     out: dict[str, Any] = {
         "name": kit.name(file, "tune.name", t["name"]),
-        "tune": _tuned_keys(file, t["tune"]),
+        "tune": t["tune"],  # checked against the planner (_own_keys)
         "steps": kit.integer(file, "tune.steps", t["steps"], 0, MAX_STEPS),
         "optimizer": kit.choice(file, "tune.optimizer", t["optimizer"], OPTIMIZERS),
         "learning_rate": kit.positive(file, "tune.learning_rate", t["learning_rate"]),
@@ -314,51 +392,101 @@ def _start_point(
     file: str, data: Mapping[str, Any], defaults: Mapping[str, Any], t: Mapping
 ) -> dict[str, Any]:
     """Generator and starting point, checked by the sweep file's rules (one shared
-    validator): TuneConfig fields ``generator planner config start static
-    file_params``."""
+    validator): TuneConfig fields ``generator planner config start planner_start
+    static file_params``."""
     params_table = kit.table(file, "params", data.get("params", {}))
+    own_table = kit.table(file, "planner_params", data.get("planner_params", {}))
+    for key in own_table:
+        if key in params_table:
+            raise ConfigError(
+                file, f"planner_params.{key}", "also set in [params]: set it once"
+            )
+        if key in PARAM_KEYS or key in STATIC_KEYS or key in ("planner", "model"):
+            raise ConfigError(
+                file, f"planner_params.{key}", "a §4 parameter: put it in [params]"
+            )
     generator = kit.table(file, "generator", data.get("generator", defaults))
-    sweep = parse_sweep(
-        {
-            "sweep": {
-                "scenarios": 1,
-                "duration": t["duration"],
-                "dt": t["dt"],
-                "model": t["model"],
+    try:
+        sweep = parse_sweep(
+            {
+                "sweep": {
+                    "scenarios": 1,
+                    "duration": t["duration"],
+                    "dt": t["dt"],
+                    "model": t["model"],
+                },
+                "generator": generator,
+                "params": {**params_table, **own_table},
             },
-            "generator": generator,
-            "params": params_table,
-        },
-        file,
-    )
+            file,
+        )
+    except ConfigError as err:  # name the table the key came from
+        name = err.key.removeprefix("params.")
+        if err.key.startswith("params.") and name in own_table:
+            raise ConfigError(err.file, f"planner_params.{name}", err.message) from None
+        raise
     point = sweep.points[0]
-    if point.setting["planner"] == "rh-search":
+    planner = load_planner(point.setting["planner"])
+    if not planner.differentiable and planner.relaxation is None:
         raise ConfigError(
             file,
             "params.planner",
-            "rh-search has no differentiable relaxation: vary its parameters "
-            "with a sweep",
+            f"planner {point.setting['planner']!r} is not differentiable "
+            "(ttavo tune needs differentiable=True, docs/planners.md): vary its "
+            "parameters with a sweep",
         )
     if "model" in params_table:
         raise ConfigError(file, "params.model", "set the model in [tune] model")
     return {
         "generator": sweep.generator,
         "planner": point.setting["planner"],
+        "planner_obj": planner,
         "config": point.config(),
         "start": point.values,
+        "planner_start": {**planner.defaults(), **dict(point.planner_params)},
         "static": {k: point.setting[k] for k in STATIC_KEYS},
-        "file_params": params_table,
+        "file_params": {**params_table, **own_table},
     }
 
 
+def _own_rules(
+    file: str, keys: Sequence[str], planner: Planner, bounds_raw: Any
+) -> dict[str, Any]:
+    """Default transforms of the planner's own tuned keys (from their ParamSpecs)."""
+    specs = {p.name: p for p in planner.params}
+    given = bounds_raw if isinstance(bounds_raw, dict) else {}
+    rules = {}
+    for j, key in enumerate(keys):
+        if key in TUNABLE:
+            continue
+        rule = own_rule(specs[key])
+        if rule is None and key not in given:
+            spec = specs[key]
+            raise ConfigError(
+                file,
+                f"tune.tune[{j}]",
+                f"{key!r} is declared in [{spec.lower:g}, {spec.upper:g}]: give "
+                f"[bounds] {key} = [low, high]",
+            )
+        rules[key] = rule
+    return rules
+
+
 def _bounds(
-    file: str, raw: Any, keys: Sequence[str], start: Mapping[str, float]
+    file: str,
+    raw: Any,
+    keys: Sequence[str],
+    start: Mapping[str, float],
+    rules: Mapping[str, Any] = TUNABLE,
+    planner: Planner | None = None,
 ) -> dict[str, tuple[float, float]]:
-    """The ``[bounds]`` table; every tuned interval key's start inside its bounds."""
+    """The ``[bounds]`` table; every tuned interval key's start inside its bounds
+    (a planner's own key: inside its declared bounds too)."""
+    specs = {p.name: p for p in planner.params} if planner is not None else {}
     bounds: dict[str, tuple[float, float]] = {}
     for key, value in kit.table(file, "bounds", raw).items():
         where = f"bounds.{key}"
-        if key not in TUNABLE:
+        if key not in TUNABLE and key not in specs:
             raise ConfigError(file, where, f"{key!r} is not tunable")
         if key not in keys:
             raise ConfigError(file, where, f"{key!r} is not in tune.tune")
@@ -371,7 +499,14 @@ def _bounds(
                 where,
                 f"the start {start[key]:g} must lie inside ({lo:g}, {hi:g})",
             )
-        if lo < 0 or (key == "release_threshold" and hi > 1):
+        if key in specs and not specs[key].lower <= lo < hi <= specs[key].upper:
+            spec = specs[key]
+            raise ConfigError(
+                file,
+                where,
+                f"outside {key!r}'s declared bounds [{spec.lower:g}, {spec.upper:g}]",
+            )
+        if key in TUNABLE and (lo < 0 or (key == "release_threshold" and hi > 1)):
             raise ConfigError(
                 file,
                 where,
@@ -379,11 +514,12 @@ def _bounds(
             )
         bounds[key] = (lo, hi)
     for key in keys:
-        rule = bounds.get(key, TUNABLE[key])
+        rule = bounds.get(key, rules[key])
         if rule != "log" and not rule[0] < start[key] < rule[1]:
+            table = "params" if key in TUNABLE else "planner_params"
             raise ConfigError(
                 file,
-                f"params.{key}",
+                f"{table}.{key}",
                 f"start {start[key]:g} outside the default bounds {list(rule)}; "
                 f"give [bounds] {key}",
             )
@@ -460,7 +596,25 @@ def parse_tune(
     kit.check_keys(file, "", data, optional=_TOP_KEYS)
     t = _tune_table(file, data.get("tune", {}), defaults["tune"])
     start = _start_point(file, data, defaults["generator"], t)
-    bounds = _bounds(file, data.get("bounds", {}), t["tune"], start["start"])
+    planner = start.pop("planner_obj")
+    t["tune"] = _tuned_keys(file, t["tune"], [p.name for p in planner.params])
+    rules = _own_rules(file, t["tune"], planner, data.get("bounds", {}))
+    values = {**start["start"], **start["planner_start"]}
+    bounds = _bounds(
+        file,
+        data.get("bounds", {}),
+        t["tune"],
+        values,
+        {**TUNABLE, **rules},
+        planner,
+    )
+    if "temperatures" in data and planner.differentiable:
+        raise ConfigError(
+            file,
+            "temperatures",
+            f"planner {start['planner']!r} is differentiable itself: the "
+            "temperatures are those of TTA-VO's relaxation",
+        )
     temps = _temperatures(file, data.get("temperatures", {}), defaults["temperatures"])
     objective = _objective(file, data.get("objective", {}), defaults["objective"])
     items = lambda m: tuple(m.items())  # noqa: E731
@@ -471,12 +625,14 @@ def parse_tune(
         planner=start["planner"],
         config=start["config"],
         start=items(start["start"]),
+        planner_start=items(start["planner_start"]),
         static=items(start["static"]),
         file_params=items(start["file_params"]),
         bounds=items(bounds),
         temperatures=items(temps),
         objective=objective,
         text=text or dumps_tune(data),
+        rules=items(rules),
     )
 
 

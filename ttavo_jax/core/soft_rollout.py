@@ -1,12 +1,19 @@
-"""The differentiable closed loop with the soft planner step, and the tuning objective.
+"""The differentiable closed loop of a differentiable planner, and the tuning objective.
 
-:func:`soft_rollout` runs ``soft.soft_plan_step`` in the closed loop of
+:func:`soft_rollout` runs a planner's ``init`` and ``step`` (any
+:class:`~ttavo_jax.planners.api.Planner` with ``differentiable=True``: a plug-in, or
+TTA-VO's soft relaxation ``planners/tta_vo/relaxation.py``) in the closed loop of
 ``loop.closed_loop_step`` (the one the hard engine ``sim.rollout`` uses) as a
 ``lax.scan`` over the steps, with ``jax.checkpoint`` on the step (reverse mode stores
 O(K) carries, not O(K) candidate grids), the USV models of ``vehicles.usv_step``
 (kinematic by default) and the objective of :class:`Objective`, accumulated in the scan
 carry. :func:`batch_objective` vmaps it over a batch of encounters with one shared
 parameter point (``studies.tune`` differentiates it).
+
+The planner is a static argument: it is only called (core never imports planners).
+Two diagnostics are read when the planner reports them (docs/planners.md):
+``p_emergency`` (() the weight of an emergency command, summed as ``emergency``) and
+``window_overflow`` (() bool).
 """
 
 from __future__ import annotations
@@ -18,10 +25,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_usv
-from ttavo_jax.core.types import Command, Config, Params, PlannerMemory, Scenario
-from ttavo_jax.core.vehicles import UsvState, first_route_direction
-from ttavo_jax.planners.tta_vo.soft import Temperatures, soft_plan_step
+from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_usv, observe
+from ttavo_jax.core.types import Config, Params, Scenario
+from ttavo_jax.core.vehicles import UsvState
 
 INACTIVE_CLEARANCE = 1e3  # m, stands for the +inf of inactive slots in the penalties
 
@@ -68,7 +74,7 @@ TERMS = ("tracking", "tether", "domain", "hull", "smoothness")
 class SoftCarry:
     usv: UsvState
     tether_length: jax.Array  # () m, L_tet^{k−1}
-    memory: PlannerMemory
+    state: Any  # the planner's state
     v_prev: jax.Array  # (2,) m/s, last command
     sums: jax.Array  # (5,) running sums of the TERMS
     m_tet_min: jax.Array  # () m
@@ -81,16 +87,19 @@ def _penalty(x: jax.Array, scale: float) -> jax.Array:
     return scale * jax.nn.softplus(-x / scale)
 
 
-def initial_soft_carry(params: Params, scenario: Scenario) -> SoftCarry:
-    """The scan carry at k = 0: ``loop.initial_usv`` and empty sums and minima."""
+def initial_soft_carry(planner: Any, params: Params, scenario: Scenario) -> SoftCarry:
+    """The scan carry at k = 0, as the hard engine starts (``sim.rollout``): the USV of
+    ``loop.initial_usv``, L = L0, ``planner.init`` on the first observation; empty
+    sums and minima."""
     dtype = scenario.usv_position.dtype
     usv = initial_usv(scenario)
-    memory = PlannerMemory.initial(params, first_route_direction(scenario))
+    length = jnp.asarray(params.tether_length_nominal, dtype)
+    obs, _ = observe(scenario, usv, jnp.zeros_like(scenario.dt), jnp.int32(0), length)
     inf = jnp.asarray(jnp.inf, dtype)
     return SoftCarry(
         usv=usv,
-        tether_length=memory.tether_length.astype(dtype),
-        memory=memory,
+        tether_length=length,
+        state=planner.init(params, obs),
         v_prev=jnp.zeros(2, dtype),
         sums=jnp.zeros(len(TERMS), dtype),
         m_tet_min=inf,
@@ -132,16 +141,22 @@ def objective_terms(
     )
 
 
+def _diagnostics(step: LoopStep) -> dict[str, Any]:
+    diag = step.command.diagnostics
+    return diag if isinstance(diag, dict) else {}
+
+
 def _record(step: LoopStep) -> dict[str, jax.Array]:
-    """The per-step values that ``soft_rollout(record=True)`` returns."""
-    diag, m = step.command.diagnostics, step.metrics
+    """The per-step values that ``soft_rollout(record=True)`` returns: the state and
+    metrics, and the planner's diagnostics (TTA-VO's relaxation: p_forbidden_nom,
+    p_release, p_emergency)."""
+    m = step.metrics
+    diag = {k: v for k, v in _diagnostics(step).items() if k != "window_overflow"}
     return {
+        **diag,
         "p_usv": step.obs.usv_position,
         "v_cmd": step.velocity_cmd,
         "L_tet": step.tether_length,
-        "p_forbidden_nom": diag["p_forbidden_nom"],
-        "p_release": diag["p_release"],
-        "p_emergency": diag["p_emergency"],
         "d_xy": m.d_xy,
         "m_tet": m.m_tet,
         "d_bd": m.d_bd,
@@ -174,31 +189,35 @@ def _summary(
 
 
 def soft_rollout(
+    planner: Any,
     config: Config,
     params: Params,
-    temps: Temperatures,
     scenario: Scenario,
     n_steps: int,
     model: str = "kinematic",
     objective: Objective = Objective(),
     record: bool = False,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Closed loop with ``soft.soft_plan_step``, one scenario; differentiable.
+    """Closed loop with a differentiable planner, one scenario; differentiable.
 
     The step is wrapped in ``jax.checkpoint``: reverse mode stores one carry per step
-    and recomputes the step's candidate grid, so memory stays bounded over thousands
-    of steps. Vmap over scenarios outside (:func:`batch_objective`).
+    and recomputes the planner's step (TTA-VO's relaxation: its candidate grid), so
+    memory stays bounded over thousands of steps. Vmap over scenarios outside
+    (:func:`batch_objective`).
 
     Args:
-        config: static options (size ``window_headings`` with ``rollout.windowed``).
-        params, temps: traced.
+        planner: static :class:`~ttavo_jax.planners.api.Planner` (already configured,
+            ``registry.for_config``); its ``init`` and ``step`` are used.
+        config: static options of the metrics (and of a configured built-in: size
+            ``window_headings`` with ``rollout.windowed``).
+        params: traced; the planner's own parameters in ``params.planner``.
         scenario: one encounter (``encounters.generate`` or ``sim.build.build``).
         n_steps: static K.
         model: static USV model.
         objective: static weights.
         record: static; also return the per-step ``trajectory`` (a dict of (K, …)
-            arrays: p_usv, v_cmd, L_tet, p_forbidden_nom, p_release, p_emergency,
-            d_xy, m_tet, d_bd) in the diagnostics.
+            arrays: p_usv, v_cmd, L_tet, d_xy, m_tet, d_bd and the planner's
+            diagnostics) in the diagnostics.
 
     Returns:
         (objective J (), diagnostics: the five weighted TERMS, m_tet_min, d_bd_min,
@@ -206,15 +225,8 @@ def soft_rollout(
     """
     dt = scenario.dt
 
-    def plan(obs, memory):
-        out, nxt = soft_plan_step(config, params, temps, obs, memory, dt)
-        diag = {
-            "p_forbidden_nom": out.p_forbidden_nom,
-            "p_release": out.p_release,
-            "p_emergency": out.p_emergency,
-            "window_overflow": out.window_overflow,
-        }
-        return Command(out.speed_cmd, out.heading_cmd, out.tether_length, diag), nxt
+    def plan(obs, state):
+        return planner.step(params, obs, state, dt)
 
     @jax.checkpoint
     def step(carry: SoftCarry, k: jax.Array) -> tuple[SoftCarry, Any]:
@@ -225,27 +237,29 @@ def soft_rollout(
             scenario,
             carry.usv,
             carry.tether_length,
-            carry.memory,
+            carry.state,
             k,
             model,
         )
         terms = objective_terms(objective, now, carry.v_prev, k, dt)
         m = now.metrics
-        diag = now.command.diagnostics
+        diag = _diagnostics(now)
+        zero = jnp.zeros((), m.m_tet.dtype)
+        overflow = jnp.asarray(diag.get("window_overflow", False)).astype(jnp.int32)
         carry = SoftCarry(
             usv=now.usv,
             tether_length=now.tether_length,
-            memory=now.state,
+            state=now.state,
             v_prev=now.velocity_cmd,
             sums=carry.sums + terms,
             m_tet_min=jnp.minimum(carry.m_tet_min, m.m_tet),
             d_bd_min=jnp.minimum(carry.d_bd_min, jnp.min(m.d_bd)),
-            emergency=carry.emergency + diag["p_emergency"],
-            overflow=carry.overflow + diag["window_overflow"].astype(jnp.int32),
+            emergency=carry.emergency + diag.get("p_emergency", zero),
+            overflow=carry.overflow + overflow,
         )
         return carry, (_record(now) if record else None)
 
-    carry0 = initial_soft_carry(params, scenario)
+    carry0 = initial_soft_carry(planner, params, scenario)
     carry, traj = jax.lax.scan(step, carry0, jnp.arange(n_steps))
     value, info = _summary(objective, carry, n_steps)
     if record:
@@ -253,11 +267,13 @@ def soft_rollout(
     return value, info
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model", "objective"))
+@functools.partial(
+    jax.jit, static_argnames=("planner", "config", "n_steps", "model", "objective")
+)
 def batch_objective(
+    planner: Any,
     config: Config,
     params: Params,
-    temps: Temperatures,
     scenarios: Scenario,
     n_steps: int,
     model: str = "kinematic",
@@ -269,7 +285,7 @@ def batch_objective(
         (mean J (), per-scenario diagnostics with leading axis B).
     """
     run = functools.partial(
-        soft_rollout, config, n_steps=n_steps, model=model, objective=objective
+        soft_rollout, planner, config, n_steps=n_steps, model=model, objective=objective
     )
-    values, info = jax.vmap(run, in_axes=(None, None, 0))(params, temps, scenarios)
+    values, info = jax.vmap(run, in_axes=(None, 0))(params, scenarios)
     return jnp.mean(values), info

@@ -13,10 +13,12 @@ limits every planner may read (``speed_max``, ``tether_length_max``, ``release_r
 :class:`~ttavo_jax.core.types.Observation`; ``dt`` is () s. The simulator owns the
 vehicle model, the limits and the metrics, and trusts no command.
 
-Two optional parts: ``batch_step`` (the same step over a leading batch axis B, for
-planners that can share work across scenarios: TTA-VO's compacting engine is one) and
+Three optional parts: ``batch_step`` (the same step over a leading batch axis B, for
+planners that can share work across scenarios: TTA-VO's compacting engine is one),
 ``configure`` (a planner with static options, such as the built-ins' grid sizes,
-receives the static :class:`~ttavo_jax.core.types.Config` once, before tracing).
+receives the static :class:`~ttavo_jax.core.types.Config` once, before tracing) and
+``relaxation`` (a differentiable stand-in that ``ttavo tune`` differentiates when the
+planner itself is not ``differentiable``).
 """
 
 from __future__ import annotations
@@ -78,7 +80,11 @@ class Planner:
         configure: optional ``(config) -> Planner``, called with the static Config
             before tracing; equal configs must give equal planners (cache it).
         differentiable: ``step`` has useful gradients with respect to ``params``
-            (``ttavo tune`` accepts it).
+            (``ttavo tune`` differentiates it through ``core.soft_rollout``).
+        relaxation: optional differentiable stand-in (``differentiable=True``) that
+            ``ttavo tune`` differentiates in place of a planner whose own step has no
+            useful gradient; the tuned values are then judged with this planner
+            (TTA-VO's soft relaxation is one, ``planners/tta_vo/relaxation.py``).
         description: one line, shown by ``ttavo planners``.
         reads: the §4 parameters (fields of ``Params``) the planner reads, listed by
             ``ttavo planners``; the limits are always available.
@@ -93,6 +99,7 @@ class Planner:
     differentiable: bool = False
     description: str = ""
     reads: tuple[str, ...] = ()
+    relaxation: Planner | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", tuple(self.params))

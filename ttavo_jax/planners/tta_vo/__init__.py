@@ -2,7 +2,8 @@
 
 Entry points: :data:`TTA_VO`, :data:`PLANAR_VO`, :data:`BASIC_VO` (registered by name
 in ``planners.registry``). Algorithm 1 is ``planner.py``, the VO ``vo.py``, the
-compacting batch engine ``batch.py``, the differentiable relaxation ``soft.py``.
+compacting batch engine ``batch.py``, the differentiable relaxation ``soft.py``
+(as a planner for ``ttavo tune``: ``relaxation.py``).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import jax.numpy as jnp
 
 from ttavo_jax.core.types import Command, Config, Observation, Params, PlannerMemory
 from ttavo_jax.planners.api import Planner
-from ttavo_jax.planners.tta_vo import batch, planner
+from ttavo_jax.planners.tta_vo import batch, planner, relaxation
 
 VARIANTS = {
     "tta-vo": "TTA-VO: tether-aware domain, finite-horizon VO, release/recovery",
@@ -96,6 +97,7 @@ def configured(config: Config) -> Planner:
         batch_step=functools.partial(_batch_step, config),
         description=VARIANTS[name],
         reads=READS,
+        relaxation=relaxation.configured(config),
     )
 
 
@@ -113,6 +115,7 @@ def _unconfigured(name: str) -> Planner:
         configure=configure,
         description=VARIANTS[name],
         reads=READS,
+        relaxation=relaxation.unconfigured(name),
     )
 
 

@@ -1,9 +1,10 @@
-"""Gradient-based tuning of the planner's parameters with optax (``ttavo tune``).
+"""Gradient-based tuning of a planner's parameters with optax (``ttavo tune``).
 
-The hard planner has no useful gradient, so the tuning differentiates the soft
-relaxation of :mod:`ttavo_jax.planners.tta_vo.soft` (``soft_rollout.batch_objective``) through
-closed-loop rollouts of randomised encounters (:mod:`ttavo_jax.sim.encounters`), and
-judges the result with the HARD planner on held-out encounters (:mod:`.tune_eval`).
+The tuning differentiates a differentiable planner (``Planner.differentiable``: a
+plug-in's own step, or the ``relaxation`` of a planner without useful gradients, such
+as TTA-VO's soft relaxation) through closed-loop rollouts of randomised encounters
+(``soft_rollout.batch_objective``, :mod:`ttavo_jax.sim.encounters`), and judges the
+result with the planner itself on held-out encounters (:mod:`.evaluate`).
 The configuration is :class:`ttavo_jax.config.tune.TuneConfig`; the output folder's
 files are written by :mod:`.tune_files`.
 
@@ -39,10 +40,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ttavo_jax.config.tune import Transform, TuneConfig, params_from_raw
+from ttavo_jax.config.tune import (
+    Transform,
+    TuneConfig,
+    differentiable_planner,
+    params_from_raw,
+    tuned_value,
+)
 from ttavo_jax.core import soft_rollout
 from ttavo_jax.core.types import Config, Params
-from ttavo_jax.planners.tta_vo import soft
+from ttavo_jax.planners.api import Planner
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim import encounters
 from ttavo_jax.sim.rollout import windowed
@@ -116,16 +123,16 @@ def avoidable_mask(cfg: TuneConfig, seed: int, n: int, dtype: Any) -> np.ndarray
     return keep
 
 
-_STATIC = ("config", "transforms", "n_steps", "model", "objective")
+_STATIC = ("planner", "config", "transforms", "n_steps", "model", "objective")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def raw_objective(
+    planner: Planner,
     config: Config,
     transforms: tuple[Transform, ...],
     base: Params,
     raw: jax.Array,
-    temps: soft.Temperatures,
     scenarios: Any,
     n_steps: int,
     model: str,
@@ -133,17 +140,20 @@ def raw_objective(
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Soft objective (mean over ``scenarios``) at raw values θ = ``raw`` (T,).
 
-    ``base`` holds the untuned parameters; the tuned ones come from ``raw`` through
-    ``transforms``. Returns (mean J, per-scenario diagnostics, each (B,)).
+    ``planner`` is the differentiable planner (``config.tune.differentiable_planner``);
+    ``base`` holds the untuned parameters (its own ones, e.g. the relaxation's
+    temperatures, in ``base.planner``); the tuned ones come from ``raw`` through
+    ``transforms``.
+    Returns (mean J, per-scenario diagnostics, each (B,)).
     """
     params = params_from_raw(base, transforms, raw)
     return soft_rollout.batch_objective(
-        config, params, temps, scenarios, n_steps, model, objective
+        planner, config, params, scenarios, n_steps, model, objective
     )
 
 
 objective_and_grad = jax.jit(
-    jax.value_and_grad(raw_objective.__wrapped__, argnums=3, has_aux=True),
+    jax.value_and_grad(raw_objective.__wrapped__, argnums=4, has_aux=True),
     static_argnames=_STATIC,
 )
 objective_and_grad.__doc__ = """((mean J, diagnostics), dJ/dθ): :func:`raw_objective`
@@ -172,9 +182,9 @@ class _Task:
     """Everything fixed during one tuning run."""
 
     cfg: TuneConfig
-    base: Params
+    base: Params  # the soft planner's start (TuneConfig.soft_params)
     config: Config
-    temps: soft.Temperatures
+    planner: Planner  # config.tune.differentiable_planner
     transforms: tuple[Transform, ...]
     optimizer: optax.GradientTransformation
     train: Any  # Scenario batch (n_train, ...)
@@ -189,11 +199,11 @@ class _Task:
         """The arguments of :func:`raw_objective` at θ = ``raw``."""
         cfg = self.cfg
         return (
+            self.planner,
             self.config,
             self.transforms,
             self.base,
             raw,
-            self.temps,
             scenarios,
             cfg.n_steps,
             cfg.model,
@@ -202,7 +212,7 @@ class _Task:
 
     def values_of(self, raw: jax.Array) -> dict[str, float]:
         p = params_from_raw(self.base, self.transforms, raw)
-        return {t.key: float(getattr(p, t.key)) for t in self.transforms}
+        return {t.key: float(tuned_value(p, t.key)) for t in self.transforms}
 
 
 def _validate(task: _Task, raw: jax.Array) -> float:
@@ -267,7 +277,7 @@ def _progress_line(cfg: TuneConfig, row: dict[str, Any]) -> str:
 
 def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
     """The fixed parts of the run (encounter sets generated here) and its start."""
-    base = cfg.start_params(dtype)
+    base = cfg.soft_params(dtype)
     transforms = cfg.transforms()
     raw = jnp.asarray([t.raw0() for t in transforms], dtype)
     optimizer = make_optimizer(cfg)
@@ -291,11 +301,12 @@ def _setup(cfg: TuneConfig, dtype: Any) -> tuple[_Task, TrainState]:
                 cfg, cfg.validation_seed, cfg.validation_scenarios, dtype
             ),
         )
+    config = windowed(cfg.config, base)
     task = _Task(
         cfg=cfg,
         base=base,
-        config=windowed(cfg.config, base),
-        temps=cfg.temps(dtype),
+        config=config,
+        planner=differentiable_planner(config),
         transforms=transforms,
         optimizer=optimizer,
         train=train,
@@ -370,7 +381,7 @@ def _run(cfg: TuneConfig, out: Path, say, resuming: bool) -> TuneResult:
     timing = {"tuning_s": time.perf_counter() - t_all, "first_iteration_s": compile_s}
 
     chosen_it, tuned = _choose(task, state)
-    start = {t.key: float(dict(cfg.start)[t.key]) for t in task.transforms}
+    start = {t.key: float(cfg.start_values()[t.key]) for t in task.transforms}
     say(
         f"chosen iterate {chosen_it} ({cfg.select}): "
         + ", ".join(f"{k} = {v:g}" for k, v in tuned.items())

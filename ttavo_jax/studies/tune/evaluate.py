@@ -1,8 +1,10 @@
 """The hard-planner judgement of a tuning run.
 
-:func:`evaluate` runs the HARD planner (``rollout.rollout_batch``, through the sweep's
-chunk function) on the held-out test encounters, once per parameter point (start and
-tuned), and pairs the two; :func:`evaluation_table` is its Markdown table.
+:func:`evaluate` runs the planner itself (``rollout.rollout_batch``, through the
+sweep's chunk function: for TTA-VO the HARD planner, not its relaxation; for a
+differentiable plug-in the same planner) on the held-out test encounters, once per
+parameter point (start and tuned), and pairs the two; :func:`evaluation_table` is
+its Markdown table.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.config.tune import TuneConfig
-from ttavo_jax.core.types import Params
+from ttavo_jax.core.types import PARAM_KEYS, Params
 from ttavo_jax.sim.rollout import windowed
 from ttavo_jax.studies.sweep.engine import chunk_function
 from ttavo_jax.studies.sweep.statistics import mcnemar_exact, wilson_interval
@@ -121,8 +123,14 @@ def evaluate(
         two points, their paired comparison (exact McNemar test on the safe flags).
     """
     labels = list(points)
-    start = dict(cfg.start)
-    plist = [Params.create(dtype, **{**start, **points[k]}) for k in labels]
+    start, own = dict(cfg.start), dict(cfg.planner_start)
+
+    def point_params(values: Mapping[str, float]) -> Params:
+        fields = {k: v for k, v in values.items() if k in PARAM_KEYS}
+        mine = {k: v for k, v in values.items() if k not in PARAM_KEYS}
+        return Params.create(dtype, {**own, **mine}, **{**start, **fields})
+
+    plist = [point_params(points[k]) for k in labels]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *plist)
     n = int(jax.tree.leaves(scenarios)[0].shape[0])
     allm, point_idx = _run_points(cfg, stacked, scenarios, n, len(labels))
@@ -137,7 +145,8 @@ def evaluate(
     }
     for j, label in enumerate(labels):
         m = {k: v[point_idx == j] for k, v in allm.items()}
-        params = {**{t: start[t] for t in cfg.tune}, **points[label]}
+        first = cfg.start_values()
+        params = {**{t: first[t] for t in cfg.tune}, **points[label]}
         result["points"][label] = _point_summary(m, n, params)
     if len(labels) == 2:
         a = allm["safe"][point_idx == 0].astype(bool)

@@ -33,6 +33,7 @@ from ttavo_jax.config import kit
 from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.config.tune import TuneConfig, parse_tune, toml_value
 from ttavo_jax.core import soft_rollout
+from ttavo_jax.core.types import PARAM_KEYS, STATIC_KEYS
 from ttavo_jax.io.atomic import atomic_write
 from ttavo_jax.studies.tune.evaluate import evaluation_table
 from ttavo_jax.studies.tune.result import TuneResult
@@ -254,6 +255,8 @@ def params_toml(result: TuneResult) -> str:
     cfg = result.config
     params = {**dict(cfg.file_params), **result.tuned}
     params.pop("planner", None)
+    # A planner's own parameters (file or tuned) go in [planner_params].
+    own = {k: params.pop(k) for k in list(params) if k not in PARAM_KEYS + STATIC_KEYS}
     lines = [
         f"# ttavo tune {cfg.name!r} ({cfg.source}): iterate {result.chosen_iteration} "
         f"of {cfg.steps} ({cfg.select}).",
@@ -262,6 +265,9 @@ def params_toml(result: TuneResult) -> str:
         "[params]",
     ]
     lines += [f"{k} = {toml_value(v)}" for k, v in params.items()]
+    if own:
+        lines += ["", "[planner_params]"]
+        lines += [f"{k} = {toml_value(v)}" for k, v in own.items()]
     lines += [
         "",
         "[tune]",
