@@ -1,7 +1,8 @@
 """``ttavo tune [CONFIG.toml] [--out DIR] [--quiet] [--resume | --overwrite]``.
 
-Tunes planner parameters by gradient descent through the soft planner
-(:func:`ttavo_jax.studies.tune.run_tuning`); without CONFIG.toml it runs the built-in
+Tunes a planner's parameters by gradient descent through a differentiable planner (a
+plug-in's own step, or TTA-VO's soft relaxation;
+:func:`ttavo_jax.studies.tune.run_tuning`); without CONFIG.toml it runs the built-in
 default (``ttavo_jax/config/defaults/tune.toml``). A non-empty ``--out`` is refused
 unless ``--resume`` or ``--overwrite`` says what to do with it.
 """
@@ -19,9 +20,11 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "tune",
         help=HELP,
-        description="Tune planner parameters by gradient descent through the soft "
-        "planner on randomised encounters; evaluate with the hard planner on held-out "
-        "encounters. Without CONFIG.toml, runs the built-in default.",
+        description="Tune a planner's parameters (§4 keys or its own declared ones) "
+        "by gradient descent through a differentiable planner (its own step, or "
+        "TTA-VO's soft relaxation) on randomised encounters; evaluate with the "
+        "planner itself on held-out encounters. Without CONFIG.toml, runs the "
+        "built-in default.",
     )
     p.add_argument("config", nargs="?", metavar="CONFIG.toml", help="tuning file")
     p.add_argument(

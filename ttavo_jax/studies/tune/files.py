@@ -181,7 +181,7 @@ def save_checkpoint(path: Path, state: TrainState, version: str) -> None:
         "candidate_iteration": np.asarray([c[1] for c in state.candidates], int),
         "candidate_raw": np.asarray(
             [c[2] for c in state.candidates], np.asarray(state.raw).dtype
-        ).reshape(len(state.candidates), -1),
+        ).reshape(len(state.candidates), np.size(state.raw)),
     }
     for i, leaf in enumerate(jax.tree.leaves(state.opt_state)):
         arrays[f"opt_{i}"] = np.asarray(leaf)
