@@ -228,3 +228,14 @@ def test_plugin_run_is_judged_with_the_same_planner(plugin_run):
     assert start["params"] == {"gain": 0.3, "clearance": 25.0, "repulsion": 2.0}
     assert set(tuned["params"]) == {"gain", "clearance", "repulsion"}
     assert len(tuned["per_run"]["safe"]) == 2 and "paired" in ev
+
+
+def test_example_tune_file_is_valid(monkeypatch):
+    """examples/tune_my_planner.toml (docs/results/tuning.md), from the repository
+    root as documented: the example's four declared parameters, from its defaults."""
+    monkeypatch.chdir(ROOT)
+    cfg = load_tune(ROOT / "examples" / "tune_my_planner.toml")
+    planner = load_planner(cfg.planner)
+    assert planner.differentiable and cfg.encounters == "avoidable"
+    assert set(cfg.tune) == {p.name for p in planner.params}
+    assert dict(cfg.planner_start) == planner.defaults()
