@@ -35,7 +35,7 @@ from ttavo_jax.sim.build import build
 from ttavo_jax.sim.rollout import rollout_batch
 
 GRID = dict(heading_samples=40, speed_samples=5, boundary_samples=36, depth_layers=4)
-EXAMPLES = ("examples/my_planner.py:PLANNER",)
+EXAMPLES = ("examples/my_planner.py:PLANNER", "examples/my_planner_cpa.py:PLANNER")
 # rh-search costs ~60× a VO step and compiles slowly: marked slow (CI runs it).
 PLANNERS = tuple(
     pytest.param(p, marks=pytest.mark.slow) if p == "rh-search" else p

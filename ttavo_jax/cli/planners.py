@@ -28,6 +28,8 @@ def describe(name: str, planner) -> list[str]:
     flags = ["differentiable"] if planner.differentiable else []
     if planner.batch_step is not None:
         flags.append("batched step")
+    if getattr(planner, "relaxation", None) is not None:
+        flags.append(f"tunable through {planner.relaxation.name}")
     head = f"{name}: {planner.description or planner.name}"
     lines = [head + (f" [{', '.join(flags)}]" if flags else "")]
     for spec in planner.params:
