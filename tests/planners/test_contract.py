@@ -57,7 +57,7 @@ def _batch(reference: str, n: int = 2):
     return config, params, dataclasses.replace(scenario, obstacles=obstacles)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _run(reference: str, n_steps: int = K, n: int = 2):
     with jax.enable_x64(True):
         config, params, scenario = _batch(reference, n)
