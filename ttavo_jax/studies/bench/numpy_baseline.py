@@ -17,9 +17,11 @@ so that the two cannot drift apart.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 
+import jax
 import numpy as np
 
 from ttavo_jax.core.envelope import DEGENERATE_MINOR
@@ -29,6 +31,7 @@ from ttavo_jax.core.types import (
     MODE_EMERGENCY,
     MODE_EVASIVE,
     MODE_NOMINAL,
+    PARAM_KEYS,
     Config,
     Params,
     Scenario,
@@ -190,11 +193,47 @@ def np_heading_window(headings, heading_prev, heading_step_max, width):
 
 
 @dataclasses.dataclass
-class _Case:
-    """One scenario, its parameters and what does not change over the run (float64)."""
+class PlanningView:
+    """What one TTA-VO step of one scenario reads besides its state (float64):
+    the parameters, Δt, the obstacle slots' constants and the candidate speeds."""
 
-    p: dict[str, float]  # Params by name
+    p: dict[str, float]  # Params by name (docs/method.md §4)
     dt: float
+    obs_velocity: np.ndarray  # (N, 2) m/s, as the planner sees it
+    obs_heading: np.ndarray  # (N,) rad
+    obs_draft: np.ndarray  # (N,) m
+    obs_active: np.ndarray  # (N,) bool
+    obs_a: np.ndarray  # (N,) m, semi-axes of D_obs
+    obs_b: np.ndarray
+    fan: np.ndarray  # (n_fan,) j·Δψ_res
+    speeds: np.ndarray  # (n_u,)
+
+
+def planning_view(config: Config, p: dict, dt, obstacles) -> PlanningView:
+    """The :class:`PlanningView` of parameters ``p`` (name → float) and one
+    scenario's obstacle slots (``Obstacles`` of NumPy arrays, (N, …))."""
+    n_u = config.speed_samples
+    frac = np.linspace(0.0, 1.0, n_u) if n_u > 1 else np.zeros(1)
+    f64 = functools.partial(np.asarray, dtype=np.float64)
+    return PlanningView(
+        p=p,
+        dt=float(dt),
+        obs_velocity=f64(obstacles.velocity),
+        obs_heading=f64(obstacles.heading),
+        obs_draft=f64(obstacles.draft),
+        obs_active=np.asarray(obstacles.active, bool),
+        obs_a=SQRT3 * f64(obstacles.length) / 2,  # vo.obstacle_frames
+        obs_b=SQRT3 * f64(obstacles.beam) / 2,
+        fan=np.arange(config.heading_samples) * np.deg2rad(p["heading_resolution_deg"]),
+        speeds=p["speed_min"] + frac * (p["speed_max"] - p["speed_min"]),
+    )
+
+
+@dataclasses.dataclass
+class _Case:
+    """One scenario: its planning view and what does not change over the run."""
+
+    view: PlanningView
     usv_position: np.ndarray  # (3,)
     hrov_depth: float
     hrov_speed: float
@@ -204,15 +243,7 @@ class _Case:
     route_ok: np.ndarray  # (R−1,) bool, real segments
     route0: np.ndarray  # (2,) first route direction
     obs_position: np.ndarray  # (N, 3)
-    obs_velocity: np.ndarray  # (N, 2)
-    obs_heading: np.ndarray  # (N,)
-    obs_draft: np.ndarray  # (N,)
-    obs_active: np.ndarray  # (N,) bool
-    obs_a: np.ndarray  # (N,) semi-axes of D_obs
-    obs_b: np.ndarray
     current: np.ndarray  # (2,)
-    fan: np.ndarray  # (n_fan,) j·Δψ_res
-    speeds: np.ndarray  # (n_u,)
 
 
 def np_route(route: np.ndarray, route_count: int):
@@ -237,15 +268,13 @@ def _case(config: Config, params: Params, scenario: Scenario, index: int) -> _Ca
 
     if np.any(np.asarray(scenario.obstacle_noise[index]) != 0):
         raise ValueError("the NumPy baseline supports noise-free scenarios only")
-    p = {k: float(v[index]) for k, v in dataclasses.asdict(params).items()}
+    p = {k: float(getattr(params, k)[index]) for k in PARAM_KEYS}
     route = get(scenario.route)
     cum, dirs, ok, route0 = np_route(route, int(scenario.route_count[index]))
-    ob = scenario.obstacles
-    n_u = config.speed_samples
-    frac = np.linspace(0.0, 1.0, n_u) if n_u > 1 else np.zeros(1)
+    ob = jax.tree.map(lambda x: x[index], scenario.obstacles)
+    view = planning_view(config, p, scenario.dt[index], ob)
     return _Case(
-        p=p,
-        dt=float(scenario.dt[index]),
+        view=view,
         usv_position=get(scenario.usv_position),
         hrov_depth=float(scenario.hrov_position[index, 2]),
         hrov_speed=float(scenario.hrov_speed[index]),
@@ -254,16 +283,8 @@ def _case(config: Config, params: Params, scenario: Scenario, index: int) -> _Ca
         route_dirs=dirs,
         route_ok=ok,
         route0=route0,
-        obs_position=get(ob.position),
-        obs_velocity=get(ob.velocity),
-        obs_heading=get(ob.heading),
-        obs_draft=get(ob.draft),
-        obs_active=np.asarray(ob.active[index], bool),
-        obs_a=SQRT3 * get(ob.length) / 2,
-        obs_b=SQRT3 * get(ob.beam) / 2,
+        obs_position=np.asarray(ob.position, np.float64),
         current=get(scenario.current),
-        fan=np.arange(config.heading_samples) * np.deg2rad(p["heading_resolution_deg"]),
-        speeds=p["speed_min"] + frac * (p["speed_max"] - p["speed_min"]),
     )
 
 
@@ -282,24 +303,26 @@ def _observe(case: _Case, t: float):
     moving = s_arc < total and case.hrov_speed > 0
     hrov_v = (case.hrov_speed if moving else 0.0) * direction
     hrov_p = np.array([hrov_xy[0], hrov_xy[1], case.hrov_depth])
-    obs_xy = case.obs_position[:, :2] + t * case.obs_velocity
+    obs_xy = case.obs_position[:, :2] + t * case.view.obs_velocity
     return hrov_p, hrov_v, direction, obs_xy
 
 
-def _clearance(case: _Case, config: Config, r_disc, sd0, r0, vx, vy) -> np.ndarray:
+def _clearance(
+    view: PlanningView, config: Config, r_disc, sd0, r0, vx, vy
+) -> np.ndarray:
     """``vo.velocity_clearance``: (N, M) m for velocities (vx, vy) (M,)."""
     col = lambda x: x[:, None]  # noqa: E731 - obstacles first, candidates last
-    wx = vx[None, :] - col(case.obs_velocity[:, 0])
-    wy = vy[None, :] - col(case.obs_velocity[:, 1])
-    c, s = col(np.cos(case.obs_heading)), col(np.sin(case.obs_heading))
+    wx = vx[None, :] - col(view.obs_velocity[:, 0])
+    wy = vy[None, :] - col(view.obs_velocity[:, 1])
+    c, s = col(np.cos(view.obs_heading)), col(np.sin(view.obs_heading))
     return np_segment_clearance(
         col(r0[:, 0]),
         col(r0[:, 1]),
         c * wx + s * wy,
         -s * wx + c * wy,
-        case.p["horizon"],
-        col(case.obs_a),
-        col(case.obs_b),
+        view.p["horizon"],
+        col(view.obs_a),
+        col(view.obs_b),
         col(r_disc),
         col(sd0),
         config.vo_newton_iterations,
@@ -349,10 +372,10 @@ def _update_length(p, tether, nominal_safe, distance_3d, dt):
     return tether, release, released
 
 
-def _prelude(case, config, usv_p, hrov_p, route_dir, obs_xy, tether, sep_prev):
+def _prelude(view, config, usv_p, hrov_p, route_dir, obs_xy, tether, sep_prev):
     """``planner.prelude``: LOS, r_disc, obstacle frames, risk set, v_nom ∈ V_forb?,
     tether rule."""
-    p = case.p
+    p = view.p
     usv_xy = usv_p[:2]
     v_nom, heading_nom, d_xy = _los_nominal(p, usv_xy, hrov_p[:2], route_dir)
     distance_3d = float(np_norm(hrov_p - usv_p))
@@ -361,23 +384,23 @@ def _prelude(case, config, usv_p, hrov_p, route_dir, obs_xy, tether, sep_prev):
         usv_p,
         hrov_p,
         tether,
-        case.obs_draft,
+        view.obs_draft,
         p["sampling_margin"],
         p["usv_safety_radius"],
         config.depth_layers,
         config.boundary_samples,
     )
     rel = usv_xy - obs_xy
-    c, s = np.cos(case.obs_heading), np.sin(case.obs_heading)
+    c, s = np.cos(view.obs_heading), np.sin(view.obs_heading)
     r0 = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
     sd0 = np_ellipse_foot(
-        r0[:, 0], r0[:, 1], case.obs_a, case.obs_b, SD0_ITERATIONS, SD_BISECTIONS
+        r0[:, 0], r0[:, 1], view.obs_a, view.obs_b, SD0_ITERATIONS, SD_BISECTIONS
     )
-    in_risk = (np_norm(obs_xy - usv_xy) < p["risk_distance"]) & case.obs_active
-    clear_nom = _clearance(case, config, r_disc, sd0, r0, v_nom[:1], v_nom[1:])
+    in_risk = (np_norm(obs_xy - usv_xy) < p["risk_distance"]) & view.obs_active
+    clear_nom = _clearance(view, config, r_disc, sd0, r0, v_nom[:1], v_nom[1:])
     nominal_safe = not np.any((clear_nom[:, 0] <= config.vo_margin) & in_risk)
     new_length, release, released = _update_length(
-        p, tether, nominal_safe, distance_3d, case.dt
+        p, tether, nominal_safe, distance_3d, view.dt
     )
     return _Prelude(
         v_nom, heading_nom, d_xy, distance_3d, e_uh, r_disc, r0, sd0, in_risk,
@@ -385,22 +408,22 @@ def _prelude(case, config, usv_p, hrov_p, route_dir, obs_xy, tether, sep_prev):
     )  # fmt: skip
 
 
-def _evade(case, config, pre: _Prelude, usv_p, hrov_p, usv_v, hrov_v, heading_prev):
+def _evade(view, config, pre: _Prelude, usv_p, hrov_p, usv_v, hrov_v, heading_prev):
     """``planner.evade`` (hard tether constraint, emergency stop): (v_cmd, mode)."""
-    p = case.p
+    p = view.p
     height = abs(usv_p[2] - hrov_p[2])
     reach = max(pre.released * pre.released - height * height, 0.0)
-    c_xy = (math.sqrt(reach) - pre.d_xy) / case.dt  # eq. tether_velocity
-    n_fan = case.fan.shape[0]
+    c_xy = (math.sqrt(reach) - pre.d_xy) / view.dt  # eq. tether_velocity
+    n_fan = view.fan.shape[0]
     width = n_fan if config.window_headings is None else config.window_headings
     _, window, admissible = np_heading_window(
-        pre.heading_nom - case.fan, heading_prev, p["heading_step_max"], width
+        pre.heading_nom - view.fan, heading_prev, p["heading_step_max"], width
     )
-    vx = (np.cos(window)[:, None] * case.speeds[None, :]).reshape(-1)
-    vy = (np.sin(window)[:, None] * case.speeds[None, :]).reshape(-1)
-    clear = _clearance(case, config, pre.r_disc, pre.sd0, pre.r0, vx, vy)  # (N, M)
+    vx = (np.cos(window)[:, None] * view.speeds[None, :]).reshape(-1)
+    vy = (np.sin(window)[:, None] * view.speeds[None, :]).reshape(-1)
+    clear = _clearance(view, config, pre.r_disc, pre.sd0, pre.r0, vx, vy)  # (N, M)
     forb = np.any((clear <= config.vo_margin) & pre.in_risk[:, None], axis=0)
-    safe = np.repeat(admissible, case.speeds.shape[0]) & ~forb  # V_pre
+    safe = np.repeat(admissible, view.speeds.shape[0]) & ~forb  # V_pre
     if pre.release:  # V_safe = V_pre ∩ V_tet
         e = pre.e_uh
         excess = (vx - hrov_v[0]) * e[0] + (vy - hrov_v[1]) * e[1] - c_xy
@@ -414,6 +437,35 @@ def _evade(case, config, pre: _Prelude, usv_p, hrov_p, usv_v, hrov_v, heading_pr
     cost = cost + p["weight_speed"] * (np.sqrt(vx * vx + vy * vy) - speed_nom) ** 2
     best = int(np.argmin(np.where(safe, cost, np.inf)))
     return np.array([vx[best], vy[best]]), MODE_EVASIVE
+
+
+def np_tta_vo_step(
+    view, config, usv_p, usv_v, hrov_p, hrov_v, route_dir, obs_xy, memory
+) -> tuple[_Prelude, np.ndarray, int, float, float]:
+    """``tta_vo`` Algorithm 1 (``planner.prelude`` → ``evade`` → ``finish``) for one
+    scenario: the one NumPy copy, shared by :func:`numpy_rollout` and the host planner
+    (``studies.bench.numpy_planner``).
+
+    Args:
+        view: :class:`PlanningView`; ``config``: grid sizes and ``window_headings``.
+        usv_p (3,), usv_v (2,), hrov_p (3,), hrov_v (2,), route_dir (2,): the state.
+        obs_xy: (N, 2) m, the obstacles' positions as seen.
+        memory: (L_tet^{t−Δt} m, ψ_cmd^{t−Δt} rad, last valid e_UH (2,)).
+
+    Returns:
+        (prelude, v_cmd (2,) m/s, mode, u_cmd m/s, ψ_cmd rad).
+    """
+    tether, heading_prev, sep_prev = memory
+    pre = _prelude(view, config, usv_p, hrov_p, route_dir, obs_xy, tether, sep_prev)
+    if pre.nominal_safe:
+        v_cmd, mode = pre.v_nom, MODE_NOMINAL
+    else:
+        v_cmd, mode = _evade(
+            view, config, pre, usv_p, hrov_p, usv_v, hrov_v, heading_prev
+        )
+    speed_cmd = float(np_norm(v_cmd))
+    heading_cmd = math.atan2(v_cmd[1], v_cmd[0]) if speed_cmd > 0 else heading_prev
+    return pre, v_cmd, mode, speed_cmd, heading_cmd
 
 
 # --------------------------------------------------------------------------------------
@@ -460,36 +512,32 @@ def numpy_rollout(
 
 
 def _closed_loop(case: _Case, config: Config, n_steps: int) -> dict[str, np.ndarray]:
+    view = case.view
     usv_p, usv_v = case.usv_position.copy(), np.zeros(2)
-    tether = case.p["tether_length_nominal"]
-    heading_prev = math.atan2(case.route0[1], case.route0[0])
-    sep_prev = -case.route0
+    memory = (
+        view.p["tether_length_nominal"],
+        math.atan2(case.route0[1], case.route0[0]),
+        -case.route0,
+    )
     out: dict[str, list] = {k: [] for k in TRAJECTORY_NAMES}
     for k in range(n_steps):
-        t = float(k) * case.dt
+        t = float(k) * view.dt
         hrov_p, hrov_v, route_dir, obs_xy = _observe(case, t)
-        pre = _prelude(case, config, usv_p, hrov_p, route_dir, obs_xy, tether, sep_prev)
-        if pre.nominal_safe:
-            v_cmd, mode = pre.v_nom, MODE_NOMINAL
-        else:
-            v_cmd, mode = _evade(
-                case, config, pre, usv_p, hrov_p, usv_v, hrov_v, heading_prev
-            )
-        # finish
-        speed_cmd = float(np_norm(v_cmd))
-        heading_cmd = math.atan2(v_cmd[1], v_cmd[0]) if speed_cmd > 0 else heading_prev
+        pre, v_cmd, mode, speed_cmd, heading_cmd = np_tta_vo_step(
+            view, config, usv_p, usv_v, hrov_p, hrov_v, route_dir, obs_xy, memory
+        )
         # metrics from the true state (noise-free: the planner's r0); tta-vo
         sd = np_ellipse_foot(
-            pre.r0[:, 0], pre.r0[:, 1], case.obs_a, case.obs_b,
+            pre.r0[:, 0], pre.r0[:, 1], view.obs_a, view.obs_b,
             METRIC_ITERATIONS, SD_BISECTIONS,
         )  # fmt: skip
         obs_p = np.concatenate([obs_xy, case.obs_position[:, 2:]], axis=-1)
         step = dict(
             p_usv=usv_p, v_usv=usv_v, p_hrov=hrov_p, v_hrov=hrov_v,
-            route_dir=route_dir, p_obs_seen=obs_p, v_obs_seen=case.obs_velocity,
-            psi_obs=case.obs_heading, v_nom=pre.v_nom, mode=mode, v_cmd=v_cmd,
+            route_dir=route_dir, p_obs_seen=obs_p, v_obs_seen=view.obs_velocity,
+            psi_obs=view.obs_heading, v_nom=pre.v_nom, mode=mode, v_cmd=v_cmd,
             psi_cmd=heading_cmd, L_tet=pre.tether_length, release=pre.release,
-            r_disc=pre.r_disc, d_bd=np.where(case.obs_active, sd - pre.r_disc, np.inf),
+            r_disc=pre.r_disc, d_bd=np.where(view.obs_active, sd - pre.r_disc, np.inf),
             m_tet=pre.tether_length - pre.distance_3d,
         )  # fmt: skip
         for name, value in step.items():
@@ -497,6 +545,6 @@ def _closed_loop(case: _Case, config: Config, n_steps: int) -> dict[str, np.ndar
         # kinematic USV update (vehicles.usv_step)
         usv_v = speed_cmd * np.array([math.cos(heading_cmd), math.sin(heading_cmd)])
         usv_v = usv_v + case.current
-        usv_p = usv_p + case.dt * np.array([usv_v[0], usv_v[1], 0.0])
-        tether, heading_prev, sep_prev = pre.tether_length, heading_cmd, pre.e_uh
+        usv_p = usv_p + view.dt * np.array([usv_v[0], usv_v[1], 0.0])
+        memory = (pre.tether_length, heading_cmd, pre.e_uh)
     return {k: np.asarray(v) for k, v in out.items()}
