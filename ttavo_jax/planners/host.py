@@ -70,16 +70,24 @@ def host_planner(
         name: shown in reports.
         step: ``step(params, obs, state, dt) -> (speed (B,) m/s, heading (B,) rad,
             tether_length (B,) m, state)`` on NumPy arrays with a leading batch axis.
-        state: the per-scenario state: name → (shape, dtype) (default: none).
+        state: the per-scenario state: name → (shape, dtype) (default: none); a
+            dtype of ``None`` is the run's float dtype (float32 or float64).
         init: ``init(params, obs) -> state`` on NumPy arrays (batch axis B); default:
             zeros of ``state``'s shapes.
         params: the planner's own parameters.
         description: one line for ``ttavo planners``.
     """
-    shapes = {k: (tuple(s), np.dtype(d)) for k, (s, d) in (state or {}).items()}
+    declared = {k: (tuple(s), d) for k, (s, d) in (state or {}).items()}
+
+    def resolved(float_dtype) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        return {
+            k: (s, np.dtype(float_dtype if d is None else d))
+            for k, (s, d) in declared.items()
+        }
 
     def zeros(params, obs):
         batch = np.shape(obs.usv_position)[0]
+        shapes = resolved(np.asarray(obs.usv_position).dtype)
         return {k: np.zeros((batch, *s), d) for k, (s, d) in shapes.items()}
 
     host_init = init or zeros
@@ -89,6 +97,7 @@ def host_planner(
 
     def batch_init(p, obs):
         batch = obs.usv_position.shape[0]
+        shapes = resolved(obs.usv_position.dtype)
 
         def call(p, obs):
             raw = host_init(p, obs)
@@ -104,6 +113,7 @@ def host_planner(
     def batch_step(p, obs, st, dt, capacity=None):
         del capacity
         batch = dt.shape[0]
+        shapes = resolved(dt.dtype)
         f = jax.ShapeDtypeStruct((batch,), dt.dtype)
         result = (f, f, f, specs(batch, shapes))
         call = functools.partial(_call, step, name, shapes)
