@@ -37,7 +37,7 @@ def load_scenario(
         ``scenario``, ``n_steps``, ``model``, ``n_obstacles``.
     """
     from ttavo_jax.config.params import apply_overrides
-    from ttavo_jax.config.scenario import load_scenario_arg
+    from ttavo_jax.config.scenario_arg import load_scenario_arg
     from ttavo_jax.sim.build import build
 
     spec = load_scenario_arg(source)
