@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ttavo_jax.config.kit import ConfigError
 from ttavo_jax.studies.bench import (
     DEFAULT_BATCHES,
     DEFAULT_CAPACITY,
@@ -45,14 +46,23 @@ def register(subparsers) -> None:
         "bench",
         help="throughput benchmark",
         description="Closed-loop throughput (scenario-steps/s) of the batch engine on "
-        "the paper configuration, against a plain NumPy loop.",
+        "the paper configuration, against a plain NumPy loop; with --planner, the "
+        "rollout speed of any planner beside the built-in tta-vo.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--batches",
         type=_batches,
-        default=list(DEFAULT_BATCHES),
-        help="comma-separated batch sizes (default 1,64,1024,4096)",
+        default=None,
+        help="comma-separated batch sizes (default 1,64,1024,4096; with --planner "
+        "1,64)",
+    )
+    p.add_argument(
+        "--planner",
+        metavar="P",
+        default=None,
+        help="instead of the table: time the rollout of planner P (a name or "
+        "'module:object', see `ttavo planners`) beside the built-in tta-vo",
     )
     p.add_argument(
         "--steps",
@@ -122,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
     from ttavo_jax.io.atomic import atomic_write
 
     dtype = jnp.float32 if args.dtype == "float32" else jnp.float64
+    if args.planner is not None and (args.profile or args.avoid):
+        raise ConfigError("command line", "--planner", "not with --profile or --avoid")
 
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
@@ -133,6 +145,24 @@ def run(args: argparse.Namespace) -> int:
 
             record = run_avoid_benchmark(args.avoid, log)
             text = format_avoid(record)
+        elif args.planner is not None:
+            from ttavo_jax.studies.bench.planner_speed import (
+                PLANNER_BATCHES,
+                format_planner_report,
+                run_planner_benchmark,
+            )
+
+            record = run_planner_benchmark(
+                args.planner,
+                args.batches or list(PLANNER_BATCHES),
+                args.steps,
+                args.capacity,
+                dtype,
+                args.repeats,
+                args.seed,
+                log,
+            )
+            text = format_planner_report(record)
         elif args.profile:
             from ttavo_jax.studies.bench import format_profile, run_profile
 
@@ -144,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
             from ttavo_jax.studies.bench import format_report, run_benchmark
 
             record = run_benchmark(
-                args.batches,
+                args.batches or list(DEFAULT_BATCHES),
                 args.steps,
                 args.capacity,
                 dtype,
