@@ -19,7 +19,7 @@ from bench_cases import benchmark_and_paper, jax_trajectory
 
 from ttavo_jax.cli import main
 from ttavo_jax.studies.bench import inputs as bench_inputs
-from ttavo_jax.studies.bench import profile, profile_report, roofline
+from ttavo_jax.studies.bench import planner_speed, profile, profile_report, roofline
 from ttavo_jax.studies.bench import throughput as bench
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -214,3 +214,33 @@ def test_profile_record(tmp_path, capsys, monkeypatch):
     assert main(argv) == 0
     assert calls[0][0] == 4 and json.loads(out.read_text())["batch"] == 16
     assert capsys.readouterr().out.startswith("ttavo bench --profile")
+
+
+NUMPY_TTA_VO = "ttavo_jax.studies.bench.numpy_planner:NUMPY_TTA_VO"
+
+
+@pytest.mark.slow
+def test_cli_planner_times_it_beside_the_builtin(capsys):
+    argv = ["--planner", NUMPY_TTA_VO, "--batches", "2", "--steps", "5"]
+    assert main(["bench", "--json", "--repeats", "1", *argv]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["planner"] == NUMPY_TTA_VO and record["dtype"] == "float32"
+    rows = record["results"]
+    assert [(r["planner"], r["batch"], r["steps"]) for r in rows] == [
+        (NUMPY_TTA_VO, 2, 5),
+        ("tta-vo", 2, 5),
+    ]
+    assert all(r["steps_per_s"] > 0 and r["invalid_runs"] == 0 for r in rows)
+    assert rows[0]["vs_builtin"] > 0
+    assert rows[0]["agreement"]["safe_equal"] == rows[0]["agreement"]["runs"] == 2
+    text = planner_speed.format_planner_report(record)
+    assert "NUMPY_TTA_VO" in text and "safe 2/2 equal" in text
+
+
+@pytest.mark.parametrize(
+    "argv", [["--planner", "no-such-planner"], ["--planner", "tta-vo", "--profile"]]
+)
+def test_cli_planner_errors_are_one_line(argv, capsys):
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
