@@ -1,11 +1,13 @@
 """The NumPy speed baseline of ``ttavo bench``: the closed loop, one scenario at a time.
 
-This module has one purpose: the denominator of the benchmark's speed-ups. It is the
-closed loop of ``rollout.rollout_batch`` written as a plain NumPy program, the way one
-would write the method without JAX: one scenario, the candidates of the heading window
-vectorised, a Python loop over the steps, float64. Each function mirrors one kernel
-(named in its docstring); tests/studies/test_numpy_baseline.py checks that the loop
-takes the kernels' decisions and follows their trajectory.
+This module has one purpose: the benchmark's NumPy copy of the method, the denominator
+of its speed-ups. It is the closed loop of ``rollout.rollout_batch`` written as a plain
+NumPy program, the way one would write the method without JAX: one scenario, the
+candidates of the heading window vectorised, a Python loop over the steps, float64.
+Each function mirrors one kernel (named in its docstring);
+tests/studies/test_numpy_baseline.py checks that the loop takes the kernels' decisions
+and follows their trajectory. Its planning step, :func:`np_tta_vo_step`, is also the
+NumPy TTA-VO host planner (:mod:`~ttavo_jax.studies.bench.numpy_planner`).
 
 Scope: the default ``Config`` (tta-vo, starboard fan, sampled envelope, centre risk
 screening, emergency stop, hard tether constraint, no recovery guard) with any heading
