@@ -35,8 +35,15 @@ def _param_dict(params: Params) -> dict[str, jax.Array]:
     return {**out, **own}
 
 
+def _numpy(tree: Any) -> Any:
+    """The callback's arguments as NumPy arrays: ``pure_callback`` may pass
+    ``jax.Array``s, whose every index or slice would dispatch a JAX operation."""
+    return jax.tree.map(np.asarray, tree)
+
+
 def _call(host_step, name, state_shapes, params, obs, state, dt):
     """The host side: run ``host_step`` on NumPy arrays; NaN commands on failure."""
+    params, obs, state, dt = _numpy((params, obs, state, dt))
     batch = np.shape(dt)[0]
     dtype = np.asarray(dt).dtype
     try:
@@ -100,7 +107,7 @@ def host_planner(
         shapes = resolved(obs.usv_position.dtype)
 
         def call(p, obs):
-            raw = host_init(p, obs)
+            raw = host_init(*_numpy((p, obs)))
             return {
                 k: np.asarray(raw[k], d).reshape((batch, *s))
                 for k, (s, d) in shapes.items()
