@@ -15,13 +15,15 @@ import csv
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from ttavo_jax import cli, load_scenario
 from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.core.metrics import run_metrics_dict
-from ttavo_jax.sim.rollout import rollout, rollout_batch
+from ttavo_jax.sim.rollout import rollout, rollout_batch, windowed
+from ttavo_jax.studies.bench.inputs import encounter_batch
 from ttavo_jax.studies.bench.numpy_planner import REFERENCE, configure
 from ttavo_jax.studies.sweep.engine import generate_scenarios
 
@@ -60,6 +62,26 @@ def test_numpy_tta_vo_gives_the_builtin_results_on_the_smoke_sweep():
         np.testing.assert_allclose(
             host[name], want[name], rtol=0, atol=METRIC_ATOL, err_msg=name
         )
+
+
+@pytest.mark.slow
+def test_numpy_tta_vo_in_float64_gives_the_builtin_results():
+    """float64, the benchmark encounters (64 × 100 steps): equal to round-off.
+
+    (It does not reproduce the condition host._callback guards against: a callback
+    run on a thread without the x64 context, seen once at 64 × 300 steps.)"""
+    with jax.enable_x64(True):
+        config, params, scenarios = encounter_batch(64, jnp.float64)
+        got = {}
+        for ref in ("tta-vo", REFERENCE):
+            cfg = windowed(config.replace(planner=ref), params)
+            _, m = rollout_batch(cfg, params, scenarios, 100)
+            got[ref] = jax.tree.map(np.asarray, run_metrics_dict(m))
+    want, host = got["tta-vo"], got[REFERENCE]
+    np.testing.assert_array_equal(host["safe"], want["safe"])
+    for name in set(want) - {"safe", *NOT_REPORTED}:
+        assert host[name].dtype == want[name].dtype, name
+        np.testing.assert_allclose(host[name], want[name], rtol=0, atol=1e-9)
 
 
 def test_refuses_the_extensions():

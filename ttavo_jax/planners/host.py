@@ -41,6 +41,56 @@ def _numpy(tree: Any) -> Any:
     return jax.tree.map(np.asarray, tree)
 
 
+_WIDE = np.dtype(np.float64)
+
+
+def _to_host(x: Any, wide: bool) -> np.ndarray:
+    a = np.ascontiguousarray(np.asarray(x))
+    return a.view(np.float64)[..., 0] if wide else a
+
+
+def _from_host(x: Any, spec: Any, wide: bool) -> np.ndarray:
+    if not wide:
+        return np.asarray(x, spec.dtype)
+    a = np.ascontiguousarray(np.asarray(x, np.float64))
+    return a.view(np.uint32).reshape((*a.shape, 2))
+
+
+def _callback(fn: Callable, result: Any, *args: Any) -> Any:
+    """``jax.pure_callback(fn, result, *args)`` with float64 leaves carried as uint32
+    pairs both ways: JAX converts a callback's arguments and results by the x64
+    setting of the thread that runs it, which the ``jax.enable_x64`` context of a
+    float64 run does not reach (its float64 would arrive as float32, and the results
+    fail the dtype check)."""
+    leaves, treedef = jax.tree.flatten(args)
+    leaves = [jnp.asarray(x) for x in leaves]
+    wide_in = [x.dtype == _WIDE for x in leaves]
+    packed = [
+        jax.lax.bitcast_convert_type(x, jnp.uint32) if w else x
+        for x, w in zip(leaves, wide_in, strict=True)
+    ]
+    specs, out_def = jax.tree.flatten(result)
+    wide_out = [np.dtype(r.dtype) == _WIDE for r in specs]
+    carried = [
+        jax.ShapeDtypeStruct((*r.shape, 2), jnp.uint32) if w else r
+        for r, w in zip(specs, wide_out, strict=True)
+    ]
+
+    def host(*flat):
+        values = [_to_host(a, w) for a, w in zip(flat, wide_in, strict=True)]
+        out = jax.tree.leaves(fn(*jax.tree.unflatten(treedef, values)))
+        return [
+            _from_host(o, r, w) for o, r, w in zip(out, specs, wide_out, strict=True)
+        ]
+
+    out = jax.pure_callback(host, carried, *packed, vmap_method="sequential")
+    out = [
+        jax.lax.bitcast_convert_type(o, jnp.float64) if w else o
+        for o, w in zip(out, wide_out, strict=True)
+    ]
+    return jax.tree.unflatten(out_def, out)
+
+
 def _call(host_step, name, state_shapes, params, obs, state, dt):
     """The host side: run ``host_step`` on NumPy arrays; NaN commands on failure."""
     params, obs, state, dt = _numpy((params, obs, state, dt))
@@ -113,9 +163,7 @@ def host_planner(
                 for k, (s, d) in shapes.items()
             }
 
-        return jax.pure_callback(
-            call, specs(batch, shapes), _param_dict(p), obs, vmap_method="sequential"
-        )
+        return _callback(call, specs(batch, shapes), _param_dict(p), obs)
 
     def batch_step(p, obs, st, dt, capacity=None):
         del capacity
@@ -124,8 +172,8 @@ def host_planner(
         f = jax.ShapeDtypeStruct((batch,), dt.dtype)
         result = (f, f, f, specs(batch, shapes))
         call = functools.partial(_call, step, name, shapes)
-        speed, heading, length, new = jax.pure_callback(
-            call, result, _param_dict(p), obs, st, dt, vmap_method="sequential"
+        speed, heading, length, new = _callback(
+            call, result, _param_dict(p), obs, st, dt
         )
         return Command(speed, heading, length), new
 
