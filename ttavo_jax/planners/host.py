@@ -35,8 +35,65 @@ def _param_dict(params: Params) -> dict[str, jax.Array]:
     return {**out, **own}
 
 
+def _numpy(tree: Any) -> Any:
+    """The callback's arguments as NumPy arrays: ``pure_callback`` may pass
+    ``jax.Array``s, whose every index or slice would dispatch a JAX operation."""
+    return jax.tree.map(np.asarray, tree)
+
+
+_WIDE = np.dtype(np.float64)
+
+
+def _to_host(x: Any, wide: bool) -> np.ndarray:
+    a = np.ascontiguousarray(np.asarray(x))
+    return a.view(np.float64)[..., 0] if wide else a
+
+
+def _from_host(x: Any, spec: Any, wide: bool) -> np.ndarray:
+    if not wide:
+        return np.asarray(x, spec.dtype)
+    a = np.ascontiguousarray(np.asarray(x, np.float64))
+    return a.view(np.uint32).reshape((*a.shape, 2))
+
+
+def _callback(fn: Callable, result: Any, *args: Any) -> Any:
+    """``jax.pure_callback(fn, result, *args)`` with float64 leaves carried as uint32
+    pairs both ways: JAX converts a callback's arguments and results by the x64
+    setting of the thread that runs it, which the ``jax.enable_x64`` context of a
+    float64 run does not reach (its float64 would arrive as float32, and the results
+    fail the dtype check)."""
+    leaves, treedef = jax.tree.flatten(args)
+    leaves = [jnp.asarray(x) for x in leaves]
+    wide_in = [x.dtype == _WIDE for x in leaves]
+    packed = [
+        jax.lax.bitcast_convert_type(x, jnp.uint32) if w else x
+        for x, w in zip(leaves, wide_in, strict=True)
+    ]
+    specs, out_def = jax.tree.flatten(result)
+    wide_out = [np.dtype(r.dtype) == _WIDE for r in specs]
+    carried = [
+        jax.ShapeDtypeStruct((*r.shape, 2), jnp.uint32) if w else r
+        for r, w in zip(specs, wide_out, strict=True)
+    ]
+
+    def host(*flat):
+        values = [_to_host(a, w) for a, w in zip(flat, wide_in, strict=True)]
+        out = jax.tree.leaves(fn(*jax.tree.unflatten(treedef, values)))
+        return [
+            _from_host(o, r, w) for o, r, w in zip(out, specs, wide_out, strict=True)
+        ]
+
+    out = jax.pure_callback(host, carried, *packed, vmap_method="sequential")
+    out = [
+        jax.lax.bitcast_convert_type(o, jnp.float64) if w else o
+        for o, w in zip(out, wide_out, strict=True)
+    ]
+    return jax.tree.unflatten(out_def, out)
+
+
 def _call(host_step, name, state_shapes, params, obs, state, dt):
     """The host side: run ``host_step`` on NumPy arrays; NaN commands on failure."""
+    params, obs, state, dt = _numpy((params, obs, state, dt))
     batch = np.shape(dt)[0]
     dtype = np.asarray(dt).dtype
     try:
@@ -70,16 +127,24 @@ def host_planner(
         name: shown in reports.
         step: ``step(params, obs, state, dt) -> (speed (B,) m/s, heading (B,) rad,
             tether_length (B,) m, state)`` on NumPy arrays with a leading batch axis.
-        state: the per-scenario state: name → (shape, dtype) (default: none).
+        state: the per-scenario state: name → (shape, dtype) (default: none); a
+            dtype of ``None`` is the run's float dtype (float32 or float64).
         init: ``init(params, obs) -> state`` on NumPy arrays (batch axis B); default:
             zeros of ``state``'s shapes.
         params: the planner's own parameters.
         description: one line for ``ttavo planners``.
     """
-    shapes = {k: (tuple(s), np.dtype(d)) for k, (s, d) in (state or {}).items()}
+    declared = {k: (tuple(s), d) for k, (s, d) in (state or {}).items()}
+
+    def resolved(float_dtype) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        return {
+            k: (s, np.dtype(float_dtype if d is None else d))
+            for k, (s, d) in declared.items()
+        }
 
     def zeros(params, obs):
         batch = np.shape(obs.usv_position)[0]
+        shapes = resolved(np.asarray(obs.usv_position).dtype)
         return {k: np.zeros((batch, *s), d) for k, (s, d) in shapes.items()}
 
     host_init = init or zeros
@@ -89,26 +154,26 @@ def host_planner(
 
     def batch_init(p, obs):
         batch = obs.usv_position.shape[0]
+        shapes = resolved(obs.usv_position.dtype)
 
         def call(p, obs):
-            raw = host_init(p, obs)
+            raw = host_init(*_numpy((p, obs)))
             return {
                 k: np.asarray(raw[k], d).reshape((batch, *s))
                 for k, (s, d) in shapes.items()
             }
 
-        return jax.pure_callback(
-            call, specs(batch, shapes), _param_dict(p), obs, vmap_method="sequential"
-        )
+        return _callback(call, specs(batch, shapes), _param_dict(p), obs)
 
     def batch_step(p, obs, st, dt, capacity=None):
         del capacity
         batch = dt.shape[0]
+        shapes = resolved(dt.dtype)
         f = jax.ShapeDtypeStruct((batch,), dt.dtype)
         result = (f, f, f, specs(batch, shapes))
         call = functools.partial(_call, step, name, shapes)
-        speed, heading, length, new = jax.pure_callback(
-            call, result, _param_dict(p), obs, st, dt, vmap_method="sequential"
+        speed, heading, length, new = _callback(
+            call, result, _param_dict(p), obs, st, dt
         )
         return Command(speed, heading, length), new
 
