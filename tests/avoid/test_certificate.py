@@ -81,6 +81,7 @@ def verified(doc):
     return arrays, sim
 
 
+@pytest.mark.slow
 def test_trivially_avoidable_with_current():
     doc = encounter(current=(0.1, -0.05))
     doc["obstacle"][0]["position"] = [300.0, 250.0, 0.0]
@@ -103,6 +104,7 @@ def test_avoidable_only_by_stepping_aside():
     assert arrays["L_tet"].max() <= 22.5 + 1e-9
 
 
+@pytest.mark.slow
 def test_avoidable_only_with_release():
     arrays, _ = verified(encounter(beam=14.0))
     assert arrays["L_tet"].max() > 22.5 + 0.5  # the tether had to be paid out
@@ -110,5 +112,6 @@ def test_avoidable_only_with_release():
     assert result.cls != AVOIDABLE
 
 
+@pytest.mark.slow
 def test_first_order_certificate_obeys_the_lags():
     verified(encounter(model="first-order"))

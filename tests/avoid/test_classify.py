@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from ttavo_jax.cli.main import main
 
 # A deep HROV with little spare tether and a wide vessel crossing over it early: the
@@ -30,6 +32,7 @@ tether_length_max = 23.0
 """
 
 
+@pytest.mark.slow
 def test_unavoidable_encounter_has_a_proof(tmp_path, capsys):
     path = tmp_path / "u.toml"
     path.write_text(UNAVOIDABLE)

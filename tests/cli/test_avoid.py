@@ -47,6 +47,7 @@ REQUIRED = (
 )
 
 
+@pytest.mark.slow
 def test_avoid_json_reference_and_figure(tmp_path, capsys):
     path = tmp_path / "enc.toml"
     path.write_text(SCENARIO)

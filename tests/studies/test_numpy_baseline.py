@@ -68,6 +68,7 @@ def test_same_decisions_on_the_benchmark_and_paper_scenarios():
 
 
 @pytest.mark.slow
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "make",
     [generated, other_parameters],

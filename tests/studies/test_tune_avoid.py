@@ -49,6 +49,7 @@ def test_encounters_key_is_checked():
     assert tune.avoidable_mask(cfg, cfg.seed, 3, np.float32) is None
 
 
+@pytest.mark.slow
 def test_avoidable_mask_matches_the_classification():
     cfg = parse_tune(loads_toml(TUNE, "t.toml"), "t.toml")
     mask = tune.avoidable_mask(cfg, cfg.seed, 3, np.float32)
