@@ -4,10 +4,11 @@
 the timings and which outputs are byte-reproducible), then once per moment with
 SIGINT sent at that time after the start, the compilation cache cold (a fresh folder:
 the run compiles and writes entries), warm or off, in turn. Each interrupted run must
-exit 130 with stderr exactly ``interrupted``, leave no temporary file and only whole
-files (and whole cache entries); a resumable command (``--resume``) is then resumed
-and must give the reference bytes. A moment after the command's end is allowed (the
-run then exits 0 as usual) but at least half of them must interrupt.
+exit 130 with ``interrupted`` as its one last line of stderr (after what the
+command printed before, such as bench's progress lines), leave no temporary file and
+only whole files (and whole cache entries); a resumable command (``--resume``) is
+then resumed and must give the reference bytes. A moment after the command's end is
+allowed (the run then exits 0 as usual) but at least half of them must interrupt.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 MODES = ("cold", "warm", "off")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PROBLEMS = ("traceback", "exception", "segmentation", "warning:", "error:")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,7 +174,11 @@ def check_command(
         assert "Traceback" not in err and "Segmentation" not in err, (where, err)
         if code == 0:  # the run was over before the moment
             continue
-        assert (code, err) == (130, "interrupted\n"), (where, code, err)
+        # What the command printed before (bench's progress lines), then one line.
+        lines = err.splitlines()
+        assert code == 130 and lines[-1:] == ["interrupted"], (where, code, err)
+        assert lines.count("interrupted") == 1 and err.endswith("\n"), (where, err)
+        assert not any(w in err.lower() for w in PROBLEMS), (where, err)
         assert_no_partial_files(work)
         assert_cache_entries_whole(cache)
         if cmd.resume is not None:
