@@ -82,7 +82,7 @@ __all__ = [
 ]
 
 
-def _version() -> str:
+def _read_version() -> str:
     from ttavo_jax._version import __version__  # imports importlib.metadata
 
     return __version__
@@ -90,7 +90,7 @@ def _version() -> str:
 
 def __getattr__(name: str):
     if name == "__version__":
-        value = _version()
+        value = _read_version()
     elif name in _EXPORTS:
         value = getattr(importlib.import_module(_EXPORTS[name]), name)
     elif name in _SUBPACKAGES:
