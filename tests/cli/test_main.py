@@ -33,7 +33,7 @@ def test_argparse_errors_are_one_line(capsys):
     for argv, expected in (
         (["bogus"], "error: command line: COMMAND: invalid choice: 'bogus'"),
         (["--bogus"], "error: command line: (arguments): unrecognized"),
-        (["simulate", "--planner", "dwa"], "error: command line: --planner: invalid"),
+        (["simulate", "--model", "dwa"], "error: command line: --model: invalid"),
         (["simulate"], "error: command line: SCENARIO: required"),
         (["paper", "--x64=3"], "error: command line: --x64: ignored explicit"),
     ):

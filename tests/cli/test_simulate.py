@@ -90,10 +90,10 @@ def test_missing_file_and_bad_arguments(tmp_path, capsys):
     cases = [
         (["--set", "horizon=-1"], "error: --set: horizon: must be > 0"),
         (["--set", "horizon"], "error: --set: horizon: expected NAME=VALUE"),
-        (["--set", "planner=dwa"], "error: --set: planner: must be one of"),
+        (["--set", "planner=dwa"], "error: --set: planner: unknown planner 'dwa'"),
         (["--set", "heading_samples=1.5"], "error: --set: heading_samples: expected"),
         (["--params", tmp_path / "none.toml"], "none.toml: (file): file not found"),
-        (["--planner", "dwa"], "error: command line: --planner: invalid choice"),
+        (["--planner", "dwa"], "error: command line: --planner: unknown planner"),
         (["--bogus"], "error: command line: (arguments): unrecognized"),
         (["--out", tmp_path / "no" / "t.npz"], "t.npz: --out: directory"),
         (["--out", tmp_path], ": --out: is a directory"),
