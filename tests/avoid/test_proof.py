@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from reference import ellipse_signed_distance_fast, obstacle_semi_axes, to_body
 
 from ttavo_jax.avoid import proof as P
+from ttavo_jax.core.loop import SPEED_TOLERANCE
 from ttavo_jax.core.types import Obstacles, Params, Scenario
 
 N_STEPS = 900  # 90 s at Δt = 0.1 s: one compiled kernel for every test
@@ -370,7 +371,9 @@ def test_nan_and_unbounded_speed_are_never_proven(cases):
 
 def test_speed_bound_first_order():
     params = Params.create()
-    for tau, want in ((2.0, 1.3), (0.1, 1.3), (0.08, None), (0.05, math.inf)):
+    # the command bound is the simulator's enforced u_max·(1 + SPEED_TOLERANCE)
+    top = 1.3 * (1 + SPEED_TOLERANCE)
+    for tau, want in ((2.0, top), (0.1, top), (0.08, None), (0.05, math.inf)):
         scenario, _ = encounter(surge_time_constant=tau)
         got = float(P.speed_bound(scenario, params, "first-order"))
         if want is None:  # 1 < α < 2: the worst command sequence stays below
@@ -378,10 +381,10 @@ def test_speed_bound_first_order():
             for k in range(200):
                 u = (1 - alpha) * u + alpha * (1.3 if k % 2 == 0 else -1.3)
                 worst = max(worst, abs(u))
-            assert worst <= got + 1e-12 and got < 1.3 * alpha / (2 - alpha) + 1e-12
+            assert worst <= got + 1e-12 and got < top * alpha / (2 - alpha) + 1e-12
         else:
             assert got == want
-    assert float(P.speed_bound(scenario, params, "kinematic")) == 1.3
+    assert float(P.speed_bound(scenario, params, "kinematic")) == pytest.approx(top)
 
 
 def test_dilation_matches_brute_force(rng):

@@ -154,7 +154,7 @@ def test_ttavo_sweep_with_the_numpy_tta_vo_in_the_sweep_file(tmp_path, capsys):
     sweep = ROOT / "tests" / "planners" / "numpy_tta_vo_sweep.toml"
     out = tmp_path / "out"
     assert cli.main(["sweep", str(sweep), "--out", str(out), "--no-progress"]) == 0
-    assert "2 point(s) × 2 scenario(s)" in capsys.readouterr().err
+    assert "2 point(s) × 2 scenario(s)" in capsys.readouterr().out
     with open(out / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and {r["planner"] for r in rows} == {REFERENCE}

@@ -98,14 +98,15 @@ def free_port() -> int:
 
 
 def run_processes(cmds: list[list[str]], cache: Path) -> list[tuple[int, str]]:
-    """Start the processes of one multi-process run; (exit code, stderr) each."""
+    """Start the processes of one multi-process run; (exit code, stderr + stdout)
+    each (the closing line is on stdout, the other processes' on stderr)."""
     env = environment(None, cache)  # one CPU device per process
     procs = [
         subprocess.Popen(
             cmd,
             cwd=ROOT,
             env=env,
-            stdout=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )  # fmt: skip
@@ -115,8 +116,8 @@ def run_processes(cmds: list[list[str]], cache: Path) -> list[tuple[int, str]]:
     results = []
     try:
         for proc in procs:
-            _, err = proc.communicate(timeout=max(1.0, deadline - time.monotonic()))
-            results.append((proc.returncode, err))
+            out, err = proc.communicate(timeout=max(1.0, deadline - time.monotonic()))
+            results.append((proc.returncode, err + out))
     finally:
         for proc in procs:
             if proc.poll() is None:  # blocked in jax.distributed: SIGTERM is ignored
@@ -189,7 +190,7 @@ def test_two_devices_give_byte_identical_results(
 ):
     out = tmp_path / "two-devices"
     proc = run(sweep_cmd(sweep_file, out), environment(2, cache))  # all devices
-    assert "on 1 process(es) × 2 device(s)" in proc.stderr
+    assert "on 1 process(es) × 2 device(s)" in proc.stdout
     assert_same_results(one_device, out)
     (group,) = last_session(out)["groups"]
     assert last_session(out)["devices"] == ["cpu:0", "cpu:1"]

@@ -220,7 +220,11 @@ def test_profile_record(tmp_path, capsys, monkeypatch):
     assert profile.EXACT in text and "pair VO exact ×" in text
     # the command prints the profile and saves the record (not run a second time)
     calls = []
-    monkeypatch.setattr(profile, "run_profile", lambda *a: calls.append(a) or record)
+    fake = lambda *a: calls.append(a) or record  # noqa: E731
+    monkeypatch.setattr(profile, "run_profile", fake)
+    import ttavo_jax.studies.bench as bench_package  # the CLI imports it from here
+
+    monkeypatch.setattr(bench_package, "run_profile", fake)
     out = tmp_path / "profile.json"
     argv = ["bench", "--profile", "--profile-batch", "4", "--save-json", str(out)]
     assert main(argv) == 0
