@@ -160,9 +160,7 @@ def main(out_dir: str, sweep_file: str | None = None) -> None:
     else:
         runs, n_done = load_partial(out_dir, sweep_file)
         print(f"classified for every model: encounters 0–{n_done - 1}\n")
-    planners = sorted(
-        {p for p, _ in runs}, key=["tta-vo", "planar-vo", "basic-vo", "rh-search"].index
-    )
+    planners = list(dict.fromkeys(p for p, _ in runs))  # the sweep's point order
     for table in (rate_table, paired_table, margins_table):
         print("\n".join(table(runs, planners)), end="\n\n")
 
