@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from ttavo_jax.core.geometry import unit
 from ttavo_jax.core.loop import LoopStep, closed_loop_step, initial_usv, observe
 from ttavo_jax.core.metrics import RunMetrics
-from ttavo_jax.core.types import MODE_NOMINAL, Config, Params, Scenario
+from ttavo_jax.core.types import MODE_NOMINAL, Config, Observation, Params, Scenario
 from ttavo_jax.core.vehicles import UsvState
 from ttavo_jax.planners.api import Planner
 from ttavo_jax.planners.check import check_planner
@@ -78,17 +78,23 @@ class Carry:
     metrics: RunMetrics
 
 
-def initial_carry(planner: Planner, params: Params, scenario: Scenario) -> Carry:
-    """USV at rest heading along the route, L = L0, ``planner.init``, empty metrics."""
+def first_observation(
+    params: Params, scenario: Scenario
+) -> tuple[UsvState, jax.Array, Observation]:
+    """The USV at rest heading along the route, L = L0, and what the planner sees at
+    t = 0 (one scenario)."""
     usv = initial_usv(scenario)
     length = jnp.asarray(params.tether_length_nominal, scenario.usv_position.dtype)
     obs, _ = observe(scenario, usv, jnp.zeros_like(scenario.dt), jnp.int32(0), length)
+    return usv, length, obs
+
+
+def initial_carry(planner: Planner, params: Params, scenario: Scenario) -> Carry:
+    """:func:`first_observation`, ``planner.init`` on it, empty metrics."""
+    usv, length, obs = first_observation(params, scenario)
     n = scenario.obstacles.length.shape[0]
     empty = RunMetrics.empty(n, scenario.usv_position.dtype)
     return Carry(usv, length, planner.init(params, obs), empty)
-
-
-STANDARD = ("mode", "release", "velocity_nom", "in_risk", "r_disc", "pre_empty")
 
 
 def standard_diagnostics(step: LoopStep) -> dict[str, jax.Array]:
@@ -287,13 +293,7 @@ def _verify_once(config, sig_p, sig_s, params, scenario) -> None:
     if key in _VERIFIED:
         return
 
-    def first_obs(params, scenario):
-        usv = initial_usv(scenario)
-        length = jnp.asarray(params.tether_length_nominal, usv.position.dtype)
-        zero = jnp.zeros_like(scenario.dt)
-        return observe(scenario, usv, zero, jnp.int32(0), length)[0]
-
-    obs = jax.eval_shape(first_obs, params, scenario)
+    obs = jax.eval_shape(lambda p, s: first_observation(p, s)[2], params, scenario)
     check_planner(key[0], config.planner, params, obs, scenario.dt)
     _VERIFIED.add(key)
 
