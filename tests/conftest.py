@@ -27,7 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fast_compile import xla_flags
 from hypothesis import HealthCheck, settings
+
+# The suite's XLA flags (tests/fast_compile.py), before JAX's backend starts.
+os.environ["XLA_FLAGS"] = xla_flags(os.environ.get("XLA_FLAGS", ""))
 
 jax.config.update("jax_enable_x64", True)
 

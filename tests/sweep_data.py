@@ -8,6 +8,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+from fast_compile import xla_flags
+
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "smoke.toml"
 # Subprocesses run without FMA instructions (the `ttavo` entry point's default, made
@@ -18,7 +20,7 @@ ENV = {
     **os.environ,
     "PYTHONPATH": str(ROOT),
     "JAX_PLATFORMS": "cpu",
-    "XLA_FLAGS": "--xla_cpu_max_isa=AVX",
+    "XLA_FLAGS": xla_flags(),
 }
 
 # A sweep small enough to run in-process in a few seconds per static combination.

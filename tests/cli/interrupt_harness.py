@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from fast_compile import xla_flags
 
 ROOT = Path(__file__).resolve().parents[2]
 MODES = ("cold", "warm", "off")
@@ -57,7 +58,7 @@ def _env(mode: str, cache: Path) -> dict[str, str]:
     env.update(
         PYTHONPATH=str(ROOT),
         JAX_PLATFORMS="cpu",
-        XLA_FLAGS="--xla_cpu_max_isa=AVX",
+        XLA_FLAGS=xla_flags(),
         TTAVO_CACHE_DIR=str(cache),
     )
     env.pop("TTAVO_NO_CACHE", None)

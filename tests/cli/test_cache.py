@@ -12,6 +12,7 @@ from pathlib import Path
 import jax
 import jaxlib
 from cli_data import ROOT, replace, run_cli, write
+from fast_compile import xla_flags
 
 from ttavo_jax import runtime
 
@@ -73,7 +74,7 @@ def test_a_second_run_compiles_nothing(tmp_path):
     env.update(
         PYTHONPATH=str(ROOT),
         TTAVO_CACHE_DIR=str(tmp_path / "cache"),
-        XLA_FLAGS="--xla_cpu_max_isa=AVX",
+        XLA_FLAGS=xla_flags(),
     )
     env.pop("TTAVO_NO_CACHE", None)
 

@@ -12,10 +12,22 @@ import pytest
 from interrupt_harness import Command, check_command
 
 # Moments per command, seeded and spread uniformly over its uninterrupted run. The
-# issue's harness is 20 per command (TTAVO_INTERRUPT_MOMENTS=20: about 40 minutes of
-# CPU, tune and paper being the long ones); the test suite runs a few of each.
+# issue's harness is 20 per command, the cache cold, warm and off in turn
+# (TTAVO_INTERRUPT_MOMENTS=20: about 40 minutes of CPU, tune and paper being the long
+# ones). The test suite interrupts each command once, in one cache mode per command
+# so that the three modes are all covered (cold and off also by the sweep's two-moment
+# test below): warm for the commands whose compilation dominates (tune, paper, sweep),
+# since a cold or uncached run of those costs a whole compilation more. The one
+# moment lies in the first 80 % of the run, so that it is sure to interrupt.
 MOMENTS = int(os.environ.get("TTAVO_INTERRUPT_MOMENTS", "0")) or None
-SUITE_MOMENTS = {"tune": 2, "paper": 2}  # the others: 3
+SUITE_MODES = {
+    "sweep": ("warm",),
+    "tune": ("warm",),
+    "paper": ("warm",),
+    "bench": ("off",),
+    "simulate": ("cold",),
+    "avoid": ("off",),
+}
 
 SWEEP = """
 [sweep]
@@ -133,5 +145,9 @@ def test_a_sweep_interrupted_early_and_late_resumes_to_the_same_bytes(tmp_path):
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_ctrl_c_at_any_moment(name, tmp_path):
     moments = random.Random(f"issue-23-{name}").random
-    n = MOMENTS or SUITE_MOMENTS.get(name, 3)
-    check_command(COMMANDS[name], tmp_path, sorted(moments() for _ in range(n)))
+    if MOMENTS:
+        times = sorted(moments() for _ in range(MOMENTS))
+        check_command(COMMANDS[name], tmp_path, times)
+    else:
+        at = 0.8 * moments()
+        check_command(COMMANDS[name], tmp_path, [at], modes=SUITE_MODES[name])

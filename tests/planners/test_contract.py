@@ -44,13 +44,14 @@ PLANNERS = tuple(
 K = 300  # steps of 0.1 s: the head-on vessel reaches the pair within them
 
 
-def _batch(reference: str, n: int = 2):
-    """The paper scenario and n − 1 copies with the vessels shifted, float64."""
+def _batch(reference: str, n: int = 2, spread: float = 1.0):
+    """The paper scenario and n − 1 copies with the vessels shifted (copy i by
+    i·spread·(−6, 4) m), float64."""
     sim = build(paper_scenario().replace(planner=reference), dtype=jnp.float64)
     config = sim.config.replace(**GRID)
     stack = functools.partial(jax.tree.map, lambda x: jnp.stack([jnp.asarray(x)] * n))
     params, scenario = stack(sim.params), stack(sim.scenario)
-    shift = jnp.arange(n)[:, None, None] * jnp.asarray([-6.0, 4.0, 0.0])
+    shift = spread * jnp.arange(n)[:, None, None] * jnp.asarray([-6.0, 4.0, 0.0])
     obstacles = dataclasses.replace(
         scenario.obstacles, position=scenario.obstacles.position + shift
     )
@@ -58,9 +59,9 @@ def _batch(reference: str, n: int = 2):
 
 
 @functools.cache
-def _run(reference: str, n_steps: int = K, n: int = 2):
+def _run(reference: str, n_steps: int = K, n: int = 2, spread: float = 1.0):
     with jax.enable_x64(True):
-        config, params, scenario = _batch(reference, n)
+        config, params, scenario = _batch(reference, n, spread)
         traj, metrics = rollout_batch(config, params, scenario, n_steps, record=True)
         return config, params, jax.device_get(traj), jax.device_get(metrics)
 
@@ -106,9 +107,11 @@ def test_no_future_no_batch_coupling_deterministic(reference):
         np.testing.assert_array_equal(
             getattr(traj, name)[:, : K // 2], getattr(half, name), err_msg=name
         )
-    _, _, alone, _ = _run(reference, K, 1)
+    # Scenario 0 beside another second scenario (the same shapes: no recompilation).
+    _, _, other, _ = _run(reference, K, 2, 2.5)
+    assert not np.array_equal(other.p_usv[1], traj.p_usv[1])
     for name in ("p_usv", "u_cmd", "psi_cmd", "L_tet"):
-        np.testing.assert_array_equal(getattr(traj, name)[:1], getattr(alone, name))
+        np.testing.assert_array_equal(getattr(traj, name)[0], getattr(other, name)[0])
     _run.cache_clear()
     _, _, again, metrics2 = _run(reference)
     for a, b in zip(jax.tree.leaves(traj), jax.tree.leaves(again), strict=True):

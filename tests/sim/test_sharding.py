@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fast_compile import xla_flags
 from sweep_data import cli_main
 
 from ttavo_jax.config.sweep import load_sweep
@@ -74,7 +75,9 @@ def environment(devices: int | None, cache: Path) -> dict[str, str]:
         PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache)
     )
     if devices is not None:
-        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+        env["XLA_FLAGS"] = xla_flags(
+            f"--xla_force_host_platform_device_count={devices}"
+        )
     return env
 
 
