@@ -3,7 +3,8 @@
 A reference (``Config.planner``, ``planner = …`` in files, ``--planner``) is one of
 (docs/planners.md, "Plugging a planner in"):
 
-* a built-in name: ``tta-vo``, ``planar-vo``, ``basic-vo``, ``rh-search``;
+* a built-in name: ``tta-vo``, ``planar-vo``, ``basic-vo``, ``rh-search``,
+  ``rh-robust``;
 * the name of an entry point in the group ``ttavo_jax.planners`` (an installed
   package's ``[project.entry-points."ttavo_jax.planners"]``);
 * ``package.module:object``, or ``path/to/file.py:object`` (relative to the current
@@ -34,6 +35,7 @@ BUILTIN = {
     "planar-vo": "ttavo_jax.planners.tta_vo:PLANAR_VO",
     "basic-vo": "ttavo_jax.planners.tta_vo:BASIC_VO",
     "rh-search": "ttavo_jax.planners.rh_search:RH_SEARCH",
+    "rh-robust": "ttavo_jax.planners.rh_robust:RH_ROBUST",
 }
 # The planners whose trajectories the paper's ablation compares (docs/method.md §3).
 PAPER_VARIANTS = ("tta-vo", "planar-vo", "basic-vo")

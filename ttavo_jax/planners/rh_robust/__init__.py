@@ -1,0 +1,150 @@
+"""rh-robust: rh-search on estimated, route-aware predictions (docs/rh_search.md).
+
+Entry point: :data:`RH_ROBUST` (registered by name in ``planners.registry``). The
+estimators are ``estimate.py``, the predictions ``predict.py``, the search and the
+step ``search.py`` (rh-search's candidates, refinement and selection).
+"""
+
+from __future__ import annotations
+
+import functools
+
+from ttavo_jax.core.types import Command, Config, Observation, Params
+from ttavo_jax.planners.api import ParamSpec, Planner
+from ttavo_jax.planners.rh_robust.search import (
+    DEFAULTS,
+    RobustMemory,
+    robust_batch_planner,
+    robust_plan,
+)
+from ttavo_jax.planners.rh_search import READS as RH_READS
+
+DESCRIPTION = (
+    "rh-search on filtered obstacles, the HROV's planned route and the USV's own "
+    "first-order model (reference planner under lags, turns, current, noise)"
+)
+READS = RH_READS
+PARAMS = (
+    ParamSpec(
+        "usv_surge_time_s",
+        DEFAULTS["usv_surge_time_s"],
+        0.0,
+        60.0,
+        "s",
+        "USV surge time constant T_u of its own model (0: kinematic)",
+    ),
+    ParamSpec(
+        "usv_heading_time_s",
+        DEFAULTS["usv_heading_time_s"],
+        0.0,
+        60.0,
+        "s",
+        "USV heading time constant T_psi of its own model (0: kinematic)",
+    ),
+    ParamSpec(
+        "usv_yaw_rate_max",
+        DEFAULTS["usv_yaw_rate_max"],
+        0.01,
+        100.0,
+        "rad/s",
+        "USV yaw-rate limit of its own model",
+    ),
+    ParamSpec(
+        "obstacle_position_std",
+        DEFAULTS["obstacle_position_std"],
+        0.0,
+        100.0,
+        "m",
+        "obstacle sensor's position noise (Kalman filter R)",
+    ),
+    ParamSpec(
+        "obstacle_velocity_std",
+        DEFAULTS["obstacle_velocity_std"],
+        0.0,
+        10.0,
+        "m/s",
+        "obstacle sensor's velocity noise (Kalman filter R)",
+    ),
+    ParamSpec(
+        "obstacle_accel_std",
+        DEFAULTS["obstacle_accel_std"],
+        0.0,
+        10.0,
+        "m/s^1.5",
+        "obstacles' white-acceleration level (Kalman filter Q)",
+    ),
+    ParamSpec(
+        "tether_slack",
+        DEFAULTS["tether_slack"],
+        0.0,
+        10.0,
+        "m",
+        "tether kept beyond the predicted d_UH now",
+    ),
+    ParamSpec(
+        "tether_slack_rate",
+        DEFAULTS["tether_slack_rate"],
+        0.0,
+        1.0,
+        "m/s",
+        "added slack per second of prediction",
+    ),
+)
+
+
+def init(params: Params, obs: Observation) -> RobustMemory:
+    """L = L0, ψ_cmd = route direction, USV at rest, filter at the first observation."""
+    return RobustMemory.initial(params, obs)
+
+
+def _command(plan) -> Command:
+    diag = {
+        "mode": plan.mode,
+        "release": plan.release,
+        "velocity_nom": plan.v_nom,
+        "in_risk": plan.in_risk,
+        "r_disc": plan.r_disc,
+        "pre_empty": plan.pre_empty,
+        "window_overflow": plan.window_overflow,
+    }
+    return Command(plan.speed_cmd, plan.heading_cmd, plan.tether_length, diag)
+
+
+def _step(config: Config, params, obs, memory, dt):
+    plan, nxt = robust_plan(config, params, obs, memory, dt)
+    return _command(plan), nxt
+
+
+def _batch_step(config: Config, params, obs, memory, dt, capacity: int):
+    del capacity  # the search is skipped on steps where no scenario re-plans
+    plan, nxt = robust_batch_planner(config, params, dt)(obs, memory)
+    return _command(plan), nxt
+
+
+@functools.lru_cache(maxsize=64)
+def configured(config: Config) -> Planner:
+    """The planner for one static Config (cached: equal configs, the same planner)."""
+    return Planner(
+        name="rh-robust",
+        init=init,
+        step=functools.partial(_step, config),
+        batch_step=functools.partial(_batch_step, config),
+        params=PARAMS,
+        description=DESCRIPTION,
+        reads=READS,
+    )
+
+
+def _step_default(params, obs, state, dt):
+    return configured(Config(planner="rh-robust")).step(params, obs, state, dt)
+
+
+RH_ROBUST = Planner(
+    name="rh-robust",
+    init=init,
+    step=_step_default,
+    params=PARAMS,
+    configure=lambda config: configured(config.replace(planner="rh-robust")),
+    description=DESCRIPTION,
+    reads=READS,
+)
