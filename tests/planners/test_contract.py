@@ -36,9 +36,11 @@ from ttavo_jax.sim.rollout import rollout_batch
 
 GRID = dict(heading_samples=40, speed_samples=5, boundary_samples=36, depth_layers=4)
 EXAMPLES = ("examples/my_planner.py:PLANNER", "examples/my_planner_cpa.py:PLANNER")
-# rh-search costs ~60× a VO step and compiles slowly: marked slow (CI runs it).
+# rh-search and rh-robust cost ~60× a VO step and compile slowly: marked slow (CI
+# runs them).
+SLOW = ("rh-search", "rh-robust")
 PLANNERS = tuple(
-    pytest.param(p, marks=pytest.mark.slow) if p == "rh-search" else p
+    pytest.param(p, marks=pytest.mark.slow) if p in SLOW else p
     for p in (*BUILTIN, *EXAMPLES)
 )
 K = 300  # steps of 0.1 s: the head-on vessel reaches the pair within them
