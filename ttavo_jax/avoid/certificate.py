@@ -25,7 +25,6 @@ schedule of a path is the shortest one the rates allow that keeps L_k ≥ d_UH[k
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -209,10 +208,7 @@ def polar_offsets(radii, n_angles: int) -> jax.Array:
     return (r[..., None] * unit(angles)[None]).reshape(-1, 2)
 
 
-@functools.partial(
-    jax.jit, static_argnames=("config", "n_steps", "model", "stride", "iterations")
-)
-def maneuver_scores(
+def scores_one(
     config: Config,
     params: Params,
     scenario: Scenario,
@@ -242,8 +238,12 @@ def maneuver_scores(
     return jax.lax.map(one, maneuvers, batch_size=64)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_steps", "model"))
-def verify(
+maneuver_scores = jax.jit(
+    scores_one, static_argnames=("config", "n_steps", "model", "stride", "iterations")
+)
+
+
+def verify_one(
     config: Config,
     params: Params,
     scenario: Scenario,
@@ -258,3 +258,6 @@ def verify(
     ref = fly(params, scenario, maneuver, n_steps, model)
     d_bd, m_tet, r = score(config, params, scenario, ref, jnp.arange(n_steps))
     return ref, d_bd, m_tet, r
+
+
+verify = jax.jit(verify_one, static_argnames=("config", "n_steps", "model"))

@@ -20,7 +20,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from ttavo_jax.avoid.classify import AVOIDABLE, UNAVOIDABLE, UNDECIDED, classify
+from ttavo_jax.avoid.classify import AVOIDABLE, UNAVOIDABLE, UNDECIDED
+from ttavo_jax.avoid.many import classify_many
 from ttavo_jax.io.atomic import atomic_write
 
 PHYSICAL_PARAMS = (
@@ -33,7 +34,7 @@ PHYSICAL_PARAMS = (
     "sampling_margin",
 )
 PHYSICAL_STATIC = ("depth_layers", "boundary_samples", "envelope_mode")
-BLOCK = 25  # encounters between two saves of the cache
+BLOCK = 50  # encounters per batch of the classification, and between two saves
 
 
 def physical_key(config: Any, params: Mapping[str, float], model: str) -> str:
@@ -44,8 +45,8 @@ def physical_key(config: Any, params: Mapping[str, float], model: str) -> str:
     return json.dumps(record, sort_keys=True)
 
 
-def take(tree: Any, i: int) -> Any:
-    """Row ``i`` of a batched pytree (one encounter) as host arrays."""
+def take(tree: Any, i: Any) -> Any:
+    """Row ``i`` (or rows, an index array) of a batched pytree as host arrays."""
     return jax.tree.map(lambda x: np.asarray(x)[i], tree)
 
 
@@ -77,7 +78,8 @@ def classify_batch(
     digest: str = "",
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Classify B encounters (host loop over the jitted kernels).
+    """Classify B encounters, :data:`BLOCK` at a time (``avoid.many.classify_many``:
+    the classes and margins of ``avoid.classify.classify`` per encounter).
 
     Args:
         config, params: the static config and ONE parameter point (no batch axis).
@@ -106,17 +108,23 @@ def classify_batch(
             "digest": np.asarray(digest),
         }
     todo = [i for i in range(n) if not data["done"][i]]
-    for j, i in enumerate(todo):
-        r = classify(
-            config, params, take(scenarios, i), n_steps, model, key=jax.random.key(i)
+    size = min(BLOCK, len(todo))
+    for start in range(0, len(todo), size):
+        block = todo[start : start + size]
+        rows = block + [block[-1]] * (size - len(block))  # one shape: one compile
+        keys = [jax.random.key(i) for i in rows]
+        outcomes = classify_many(
+            config, params, take(scenarios, np.asarray(rows)), n_steps, model, keys
         )
-        data["cls"][i], data["argument"][i] = r.cls, r.proof.get("argument", "")
-        data["d_bd_min"][i], data["m_tet_min"][i] = r.d_bd_min, r.m_tet_min
-        data["seconds"][i], data["done"][i] = r.seconds, True
-        if path is not None and ((j + 1) % BLOCK == 0 or j + 1 == len(todo)):
+        share = outcomes[0].seconds * len(rows) / len(block)
+        for i, r in zip(block, outcomes, strict=False):
+            data["cls"][i], data["argument"][i] = r.cls, r.argument
+            data["d_bd_min"][i], data["m_tet_min"][i] = r.d_bd_min, r.m_tet_min
+            data["seconds"][i], data["done"][i] = share, True
+        if path is not None:
             _save(path, data)
         if progress is not None:
-            progress(1)
+            progress(len(block))
     return data
 
 
