@@ -105,6 +105,17 @@ def register(subparsers) -> None:
         "default sweep's first N encounters (docs/avoidability.md)",
     )
     p.add_argument(
+        "--sweep",
+        type=_positive,
+        nargs="?",
+        const=0,
+        metavar="N",
+        default=None,
+        help="instead of the table: run the built-in default sweep (its first N "
+        "encounters if N is given) and time its phases: compilation, runs, "
+        "classification, outputs",
+    )
+    p.add_argument(
         "--model",
         choices=MODELS,
         default=None,
@@ -142,13 +153,22 @@ def run(args: argparse.Namespace) -> int:
     dtype = jnp.float32 if args.dtype == "float32" else jnp.float64
     if args.planner is not None and (args.profile or args.avoid):
         raise ConfigError("command line", "--planner", "not with --profile or --avoid")
+    if args.sweep is not None and (args.profile or args.avoid or args.planner):
+        raise ConfigError(
+            "command line", "--sweep", "not with --profile, --avoid or --planner"
+        )
 
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
     # float32 runs with x64 off: the kernels promote float32 inputs under x64.
     with jax.enable_x64(args.dtype == "float64"):
-        if args.avoid:
+        if args.sweep is not None:
+            from ttavo_jax.studies.bench.sweep import format_sweep, run_sweep_benchmark
+
+            record = run_sweep_benchmark(args.sweep or None, log)
+            text = format_sweep(record)
+        elif args.avoid:
             from ttavo_jax.studies.bench import format_avoid, run_avoid_benchmark
 
             record = run_avoid_benchmark(args.avoid, log)

@@ -27,9 +27,11 @@ each records :func:`ttavo_jax.runtime.provenance`.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import os
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -56,6 +58,9 @@ from ttavo_jax.studies.sweep.result import SweepResult
 # device that runs its chunks, whatever the chunk count (tests count both).
 TRACE_COUNTS: collections.Counter = collections.Counter()
 COMPILE_COUNTS: collections.Counter = collections.Counter()
+# Compile the next static group on a thread while the current chunk runs (XLA's
+# compiler is single-threaded; the run leaves part of the second core idle).
+COMPILE_AHEAD = os.environ.get("TTAVO_COMPILE_AHEAD", "1") != "0"
 
 
 def x64(sweep: Sweep):
@@ -135,12 +140,15 @@ class _ChunkRunner:
     many one-chunk groups still fills every device). Each chunk file is written
     atomically as soon as its wave is done and its metrics stored in ``results``.
     A group's function is traced once and compiled once per device that gets one of
-    its chunks, before the wave that first needs it is dispatched. A group's
+    its chunks, before the wave that first needs it is dispatched: by the main
+    thread, or ahead on the compile thread while the previous wave runs
+    (:data:`COMPILE_AHEAD`: ``compile_ahead_s`` of its ``compile_s``, of which the
+    main thread still waited ``compile_wait_s``). A group's
     ``run_s`` is the wall time of the waves that ran its chunks, shared equally by a
     wave's chunks (compilations excluded).
     """
 
-    def __init__(self, sweep, out, todo, host, results, bar):
+    def __init__(self, sweep, out, todo, host, results, bar, after=()):
         self.sweep, self.out, self.todo, self.results, self.bar = (
             sweep, out, todo, results, bar,
         )  # fmt: skip
@@ -149,6 +157,14 @@ class _ChunkRunner:
         self.fns: dict[int, Any] = {}  # group → (windowed config, jitted fn, traces)
         self.compiled: dict[tuple[int, Any], Any] = {}
         self.stats: dict[int, dict[str, Any]] = {}
+        # Compilation ahead (COMPILE_AHEAD): one thread compiles the next group
+        # while the current chunk runs; its futures by (group, device).
+        self.ahead: dict[tuple[int, Any], concurrent.futures.Future] = {}
+        self.pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self.devices: list[Any] = []
+        self.lock = threading.Lock()
+        self.after = list(after)  # compilations for after the runs (ahead too)
+        self.after_wait_s = 0.0  # waited for them once the runs were done
 
     def inputs(self, i: int) -> tuple:
         _, _, p, s = self.todo[i]
@@ -166,23 +182,60 @@ class _ChunkRunner:
             sw = self.sweep
             fn = chunk_function(config, model, sw.n_steps, sw.capacity)
             self.fns[g] = (config, fn, TRACE_COUNTS[(config, model)])
-            self.stats[g] = {"compile_s": 0.0, "run_s": 0.0, "runs": 0, "chunks": 0}
+            self.stats[g] = {
+                "compile_s": 0.0, "compile_ahead_s": 0.0, "compile_wait_s": 0.0,
+                "run_s": 0.0, "runs": 0, "chunks": 0,
+            }  # fmt: skip
         return self.fns[g]
+
+    def _compile(self, i: int, device: Any):
+        """Trace and compile chunk i's group for ``device`` (main thread or ahead)."""
+        g = self.todo[i][0]
+        t0 = time.perf_counter()
+        with self.lock:
+            config, fn, _ = self._function(g)
+        placement = jax.sharding.SingleDeviceSharding(device)
+        shapes = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placement),
+            self.inputs(i),
+        )
+        compiled = fn.lower(*shapes).compile()
+        with self.lock:
+            COMPILE_COUNTS[(config, self.groups[g][0][1], str(device))] += 1
+            seconds = time.perf_counter() - t0
+            self.stats[g]["compile_s"] += seconds
+            if threading.current_thread() is not threading.main_thread():
+                self.stats[g]["compile_ahead_s"] += seconds
+        return compiled
 
     def executable(self, i: int, device: Any):
         g = self.todo[i][0]
         if (g, device) not in self.compiled:
-            t0 = time.perf_counter()
-            config, fn, _ = self._function(g)
-            placement = jax.sharding.SingleDeviceSharding(device)
-            shapes = jax.tree.map(
-                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placement),
-                self.inputs(i),
-            )
-            self.compiled[(g, device)] = fn.lower(*shapes).compile()
-            COMPILE_COUNTS[(config, self.groups[g][0][1], str(device))] += 1
-            self.stats[g]["compile_s"] += time.perf_counter() - t0
+            ahead = self.ahead.pop((g, device), None)
+            if ahead is not None:
+                t0 = time.perf_counter()
+                self.compiled[(g, device)] = ahead.result()
+                self.stats[g]["compile_wait_s"] += time.perf_counter() - t0
+            else:
+                self.compiled[(g, device)] = self._compile(i, device)
+        self._compile_next(i)
         return self.compiled[(g, device)]
+
+    def _compile_next(self, i: int) -> None:
+        """Start compiling, on the compile thread, the next group that chunks after
+        i need on their device, so that it compiles while chunk i runs."""
+        if self.pool is None:
+            return
+        for j in range(i + 1, len(self.todo)):
+            g, device = self.todo[j][0], self.devices[j % len(self.devices)]
+            if (g, device) in self.compiled or (g, device) in self.ahead:
+                continue
+            self.ahead[(g, device)] = self.pool.submit(self._compile, j, device)
+            return
+        # Every group is compiled or on its way: then what comes after the runs.
+        for job in self.after:
+            self.pool.submit(_quietly, job)
+        self.after = []
 
     def write(self, i: int, metrics: Any) -> None:
         chunk = self.todo[i]
@@ -202,10 +255,26 @@ class _ChunkRunner:
     def run(self, devices: Sequence[Any]) -> list[dict[str, Any]]:
         """Run every chunk; the per-group timing entries."""
         mesh = sharding.device_mesh(max(1, min(len(devices), len(self.todo))))
-        sharding.run_waves(
-            self.executable, self.inputs, range(len(self.todo)), mesh, self.write,
-            per_chunk=True, on_wave=self.wave_done,
-        )  # fmt: skip
+        self.devices = list(mesh.devices.flat)
+        if COMPILE_AHEAD and len(self.todo) > 1:
+            self.pool = concurrent.futures.ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="ttavo-compile"
+            )
+        try:
+            sharding.run_waves(
+                self.executable, self.inputs, range(len(self.todo)), mesh,
+                self.write, per_chunk=True, on_wave=self.wave_done,
+            )  # fmt: skip
+        except BaseException:
+            # Ctrl-C or an error: drop what has not started, and wait for the
+            # compilation in progress (XLA cannot cancel it) before unwinding.
+            if self.pool is not None:
+                self.pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        if self.pool is not None:
+            t0 = time.perf_counter()
+            self.pool.shutdown(wait=True)  # the compilations for after the runs
+            self.after_wait_s = time.perf_counter() - t0
         return [self._group_entry(g) for g in sorted(self.stats)]
 
     def _group_entry(self, g: int) -> dict[str, Any]:
@@ -221,6 +290,8 @@ class _ChunkRunner:
             "traces": TRACE_COUNTS[(windowed_config, model)] - traces_before,
             "compilations": sum(1 for gg, _ in self.compiled if gg == g),
             "compile_s": round(st["compile_s"], 3),
+            "compile_ahead_s": round(st["compile_ahead_s"], 3),
+            "compile_wait_s": round(st["compile_wait_s"], 3),
             "run_s": round(run_s, 3),
             "runs": st["runs"],
             "runs_per_s": round(st["runs"] / run_s, 3) if run_s else None,
@@ -228,6 +299,14 @@ class _ChunkRunner:
             if run_s
             else None,
         }
+
+
+def _quietly(job) -> None:
+    """Run a compilation ahead of need; a failure shows when the job is needed."""
+    try:
+        job()
+    except Exception:  # noqa: BLE001 - the real call compiles again and raises
+        pass
 
 
 # --------------------------------------------------------------------------------------
@@ -362,6 +441,16 @@ def _write_with_avoidability(result: SweepResult, out: Path, progress: bool) -> 
     )
 
 
+def _avoid_compilations(sweep: Sweep, scen: Any) -> list:
+    """The classification's compilations (``avoid.many.compile_jobs``), to run on
+    the compile thread while the last chunks run; none without avoidability."""
+    if not sweep.avoidability:
+        return []
+    from ttavo_jax.studies.sweep.avoid import compile_jobs
+
+    return compile_jobs(sweep, scen)
+
+
 def _execute(sweep, out: Path, resume: bool, progress: bool, devices, prov):
     """Generate, run this process's missing chunks, merge; None off process 0."""
     pid, n_proc = jax.process_index(), jax.process_count()
@@ -385,8 +474,11 @@ def _execute(sweep, out: Path, resume: bool, progress: bool, devices, prov):
         dtype = jax.numpy.dtype(sweep.dtype)
         params_all = _stack(_uniform_params(sweep, dtype))
         todo = [ch for ch in mine if ch[:2] not in results]
-        runner = _ChunkRunner(sweep, out, todo, (params_all, scen), results, bar)
+        after = _avoid_compilations(sweep, scen) if pid == 0 else []
+        runner = _ChunkRunner(sweep, out, todo, (params_all, scen), results, bar, after)
         timing["groups"] = runner.run(devices)
+        if after:
+            timing["after_compile_wait_s"] = round(runner.after_wait_s, 3)
         timing["compute_s"] = round(time.perf_counter() - t_start, 3)
         if n_proc > 1 and pid != 0:
             store.write_process_timing(out, timing)
