@@ -1,5 +1,6 @@
-"""The batched classification (avoid.many) decides as ``classify`` does, encounter by
-encounter, and its float64 check gives ``classify.certify``'s bits."""
+"""The batched classification (avoid.many) decides as the one-by-one search
+(``search.search_one``) did, except that a stage-1 certificate spares stage 2; its
+float64 margins are ``classify.certify``'s bits (``classify`` is a batch of one)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import jax
 import numpy as np
 
 from ttavo_jax.avoid import many
-from ttavo_jax.avoid.classify import certify, classify
-from ttavo_jax.avoid.search import SearchSettings
+from ttavo_jax.avoid.classify import AVOIDABLE, UNDECIDED, certify
+from ttavo_jax.avoid.search import SearchSettings, search_one
 from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.sim import encounters
 from ttavo_jax.studies.avoid.batch import take
@@ -28,27 +29,23 @@ def _encounters(n: int):
     return p.config(), p.params(jax.numpy.float32), p.model, scen
 
 
-def test_batched_classes_and_margins_match_one_by_one():
-    config, params, model, scen = _encounters(4)
-    keys = [jax.random.key(i) for i in range(4)]
-    batch = many.classify_many(config, params, scen, N_STEPS, model, keys, SETTINGS)
+def test_batched_classes_and_margins_match_the_search_one_by_one():
+    config, params, model, scen = _encounters(3)
+    keys = [jax.random.key(i) for i in range(3)]
+    batch = many.classify_many(
+        config, params, scen, N_STEPS, model, keys, SETTINGS, prove=False
+    )
     stages = set()
     for i, got in enumerate(batch):
-        one = classify(
-            config, params, take(scen, i), N_STEPS, model, key=keys[i],
-            settings=SETTINGS,
-        )  # fmt: skip
-        assert got.cls == one.cls, i
-        assert got.argument == one.proof.get("argument", ""), i
+        # search_one: stage 2 wherever the best stage-1 score is low, first.
+        found, m, _, _, stage = search_one(
+            config, params, take(scen, i), N_STEPS, model, keys[i], SETTINGS
+        )
+        _, d, t = certify(config, params, take(scen, i), m, N_STEPS, model)
+        old = AVOIDABLE if found and d > 0 and t > 0 else UNDECIDED
+        assert got.cls == old, i
         stages.add(got.stage)
-        if got.stage == 1 and one.proof.get("search_stage") == 1:
+        if stage == 1:
             # The same maneuver: the same float64 margins, to the bit.
-            assert (got.d_bd_min, got.m_tet_min) == (one.d_bd_min, one.m_tet_min), i
+            assert (got.d_bd_min, got.m_tet_min) == (d, t), i
     assert 1 in stages
-    # The float64 check of the batch is certify's, to the bit.
-    pending, _ = many.first_stage(config, params, scen, N_STEPS, model, SETTINGS)
-    first = [many._Pending(p.cands[:2], p.stages[:2]) for p in pending]
-    chosen, ok, _, d64, t64 = many._check(config, params, scen, first, N_STEPS, model)
-    for b in range(2):
-        _, d, t = certify(config, params, take(scen, b), chosen[b], N_STEPS, model)
-        assert (d, t) == (d64[b], t64[b]), b

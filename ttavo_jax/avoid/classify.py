@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.avoid.certificate import Maneuver, verify
-from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings, search_one
+from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings
 
 AVOIDABLE, UNAVOIDABLE, UNDECIDED = "avoidable", "unavoidable", "undecided"
 CLASSES = (AVOIDABLE, UNAVOIDABLE, UNDECIDED)
@@ -95,7 +95,9 @@ def classify(
     settings: SearchSettings = DEFAULT_SETTINGS,
     prove: bool = True,
 ) -> Classification:
-    """Classify ONE scenario (host function; the kernels are jitted).
+    """Classify ONE scenario (host function; the kernels are jitted): the search of
+    :func:`avoid.many.classify_many` on a batch of one, so that a sweep's classes
+    and reference margins are those of ``ttavo avoid`` on its exported encounters.
 
     Args:
         config, params, scenario: as for ``sim.rollout.rollout`` (no batch axis).
@@ -105,11 +107,15 @@ def classify(
         settings: search settings.
         prove: try the proof of unavoidability where no certificate is found.
     """
+    from ttavo_jax.avoid.many import classify_many
+
     start = time.perf_counter()
     key = jax.random.key(0) if key is None else key
-    found, m, _, _, stage = search_one(
-        config, params, scenario, n_steps, model, key, settings
-    )
+    one = jax.tree.map(lambda x: np.asarray(x)[None], scenario)
+    outcome = classify_many(
+        config, params, one, n_steps, model, [key], settings, prove=False
+    )[0]
+    found, m, stage = outcome.cls == AVOIDABLE, outcome.maneuver, outcome.stage
     ref, d_min, t_min = certify(config, params, scenario, m, n_steps, model)
     record = maneuver_record(m)
     if found and d_min > 0 and t_min > 0:

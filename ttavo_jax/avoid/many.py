@@ -45,6 +45,7 @@ class Outcome:
         d_bd_min, m_tet_min: m, float64 margins of the reference maneuver.
         stage: search stage of the certificate (0: none).
         seconds: s, this encounter's share of the batch's wall time.
+        maneuver: the certificate's :class:`Maneuver`, else the best one verified.
     """
 
     cls: str
@@ -53,6 +54,7 @@ class Outcome:
     m_tet_min: float
     stage: int
     seconds: float
+    maneuver: Any = None  # the certificate, or the best maneuver tried (host leaves)
 
 
 # --------------------------------------------------------------------------------------
@@ -331,7 +333,9 @@ def classify_many(
     pending, needs = first_stage(config, params, scenarios, n_steps, model, settings)
     top = settings.verify_top
     first = [_Pending(p.cands[:top], p.stages[:top]) for p in pending]
-    _, ok, stage, d64, t64 = _check(config, params, scenarios, first, n_steps, model)
+    chosen, ok, stage, d64, t64 = _check(
+        config, params, scenarios, first, n_steps, model
+    )
     rows = list(np.flatnonzero(needs & ~ok))
     if rows:
         sub = _rows(scenarios, rows)
@@ -339,10 +343,13 @@ def classify_many(
             config, params, sub, [pending[b] for b in rows], [keys[b] for b in rows],
             n_steps, model, settings,
         )  # fmt: skip
-        _, ok2, st2, d2, t2 = _check(config, params, sub, deep, n_steps, model)
+        m2, ok2, st2, d2, t2 = _check(config, params, sub, deep, n_steps, model)
         for n, b in enumerate(rows):
             ok[b], stage[b], d64[b], t64[b] = ok2[n], st2[n], d2[n], t2[n]
+            chosen[b] = m2[n]
     out = _outcomes(params, scenarios, ok, stage, d64, t64, n_steps, model, prove)
+    for o, m in zip(out, chosen, strict=True):
+        o.maneuver = m
     share = (time.perf_counter() - start) / max(1, len(out))
     for o in out:
         o.seconds = share
