@@ -3,19 +3,23 @@
 Each stage of the search (docs/avoidability.md, "Search") and the float64 check of
 its certificate run as ONE kernel call for a batch of encounters (``jax.vmap`` of the
 one-scenario kernels of :mod:`avoid.search` and :mod:`avoid.certificate`), instead of
-one call per encounter and maneuver. The decisions are those of
-:func:`~ttavo_jax.avoid.classify.classify` encounter by encounter: the same
-candidates in the same order, the same first safe maneuver, the same float64 margins
-(the vmapped kernels compute the same float32 and float64 bits as the unbatched ones
-under the command's no-FMA flag; ``tests/avoid/test_many.py`` checks it). The proof
-runs per encounter, for the few without a certificate.
+one call per encounter and maneuver. The classes are those of the one-by-one search
+(``search.search_one``), or better: stage 2 runs only where stage 1 gave no
+certificate, and only as far as it must (:func:`second_stage`), so an encounter is
+avoidable wherever the one-by-one search found a certificate, and where stage 1
+found one its reference margins are to the bit those of that maneuver (stage 1
+vmapped and the float64 check in a loop give the unbatched kernels' bits under the
+command's no-FMA flag; ``tests/avoid/test_many.py``). The proof runs per encounter,
+for the few without a certificate.
 
-Two passes, so that the costly stage 2 runs in full batches:
+Per batch (:func:`classify_many`):
 
-1. :func:`first_stage`: stage 1 for a batch, and stage 3 for the encounters whose best
-   stage-1 score needs no stage 2;
-2. :func:`second_stage`: stage 2 for the (encounter, start) pairs of the others in
-   batches of :data:`CEM_BATCH` pairs, then stage 3 and the proof.
+1. :func:`first_stage`: stage 1 for every row, then stage 3 of its four best;
+2. :func:`second_stage`, for the rows still without a certificate whose best score
+   is low: stage 2 from the best stage-1 maneuver, in batches of :data:`CEM_BATCH`
+   (encounter, start) pairs, and its stage 3; then the other starts and the
+   one-by-one search's stage 3 for the rows still without one;
+3. the proof, one encounter at a time, for the rows without a certificate.
 """
 
 from __future__ import annotations
@@ -240,15 +244,13 @@ def first_stage(
     return pending, needs_cem
 
 
-def second_stage(
-    config, params, scenarios, pending: list[_Pending], keys, n_steps: int, model: str,
-    settings: SearchSettings = DEFAULT_SETTINGS,
-) -> list[_Pending]:  # fmt: skip
-    """Stage 2 for every row (its stage-1 candidates in ``pending``): the rows'
-    candidates to verify, stage 2's best first (by score, stable), then stage 1's."""
+def _cem_runs(
+    config, params, scenarios, pending, keys, pairs, n_steps, model, settings
+):
+    """Stage 2 of the (row, start) ``pairs``, :data:`CEM_BATCH` per kernel call:
+    (row, start) → (best maneuver, its score)."""
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
     duration = float(n_steps) * dt
-    pairs = [(b, j) for b in range(len(pending)) for j in range(settings.cem_starts)]
     results: dict[tuple[int, int], tuple[Any, float]] = {}
     for start in range(0, len(pairs), CEM_BATCH):
         batch = pairs[start : start + CEM_BATCH]
@@ -263,18 +265,54 @@ def second_stage(
         score = np.asarray(score)
         for n, pair in enumerate(batch):
             results[pair] = (_take_maneuver(best, n), float(score[n]))
-    out = []
-    for b, p in enumerate(pending):
-        runs = [results[(b, j)] for j in range(settings.cem_starts)]
-        runs.sort(key=lambda r: -r[1])
-        top = settings.verify_top
-        out.append(
+    return results
+
+
+def second_stage(
+    config, params, scenarios, pending: list[_Pending], keys, n_steps: int, model: str,
+    settings: SearchSettings = DEFAULT_SETTINGS,
+) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Stage 2 and its stage 3 for every row (its stage-1 candidates in ``pending``):
+    ``_check``'s (maneuvers, certified, stage, d64, t64).
+
+    The run from the best stage-1 maneuver comes first, for every row: where its best
+    maneuver is a certificate, the row is done (avoidable, as it would be after all
+    runs). The other rows run the other starts, and verify, as ``search.search_one``,
+    every run's best (by score, stable), then stage 1's four best.
+    """
+    n = len(pending)
+    first = _cem_runs(
+        config, params, scenarios, pending, keys, [(b, 0) for b in range(n)],
+        n_steps, model, settings,
+    )  # fmt: skip
+    only = [_Pending([first[(b, 0)][0]], [2]) for b in range(n)]
+    chosen, ok, stage, d64, t64 = _check(
+        config, params, scenarios, only, n_steps, model
+    )
+    rest = [b for b in range(n) if not ok[b]]
+    if not rest or settings.cem_starts < 2:
+        return chosen, ok, stage, d64, t64
+    pairs = [(b, j) for b in rest for j in range(1, settings.cem_starts)]
+    runs = first | _cem_runs(
+        config, params, scenarios, pending, keys, pairs, n_steps, model, settings
+    )
+    top = settings.verify_top
+    deep = []
+    for b in rest:
+        best = sorted(
+            (runs[(b, j)] for j in range(settings.cem_starts)), key=lambda r: -r[1]
+        )
+        p = pending[b]
+        deep.append(
             _Pending(
-                [m for m, _ in runs] + p.cands[:top],
-                [2] * len(runs) + p.stages[:top],
+                [m for m, _ in best] + p.cands[:top], [2] * len(best) + p.stages[:top]
             )
         )
-    return out
+    sub = _rows(scenarios, rest)
+    m2, ok2, st2, d2, t2 = _check(config, params, sub, deep, n_steps, model)
+    for k, b in enumerate(rest):
+        chosen[b], ok[b], stage[b], d64[b], t64[b] = m2[k], ok2[k], st2[k], d2[k], t2[k]
+    return chosen, ok, stage, d64, t64
 
 
 def _check(config, params, scenarios, pending, n_steps, model):
@@ -316,8 +354,9 @@ def classify_many(
     Stage 2 runs only for an encounter whose best stage-1 score is below
     ``settings.accept`` AND whose stage-1 candidates gave no certificate (a
     certificate from stage 1 is as good as one from stage 2: both are verified in
-    float64). Its candidates are then, as in ``search.search_one``, stage 2's best
-    first, then stage 1's.
+    float64), and its other starts only where the first start gave none
+    (:func:`second_stage`). An encounter's class is therefore the one-by-one
+    search's: avoidable wherever one of its candidates is a certificate.
 
     Args:
         config, params: static config and ONE parameter point (no batch axis).
@@ -339,11 +378,10 @@ def classify_many(
     rows = list(np.flatnonzero(needs & ~ok))
     if rows:
         sub = _rows(scenarios, rows)
-        deep = second_stage(
+        m2, ok2, st2, d2, t2 = second_stage(
             config, params, sub, [pending[b] for b in rows], [keys[b] for b in rows],
             n_steps, model, settings,
         )  # fmt: skip
-        m2, ok2, st2, d2, t2 = _check(config, params, sub, deep, n_steps, model)
         for n, b in enumerate(rows):
             ok[b], stage[b], d64[b], t64[b] = ok2[n], st2[n], d2[n], t2[n]
             chosen[b] = m2[n]
