@@ -260,3 +260,48 @@ def test_cli_planner_errors_are_one_line(argv, capsys):
     assert main(["bench", *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--sweep", "--profile"], ["--sweep", "3", "--avoid", "2"], ["--sweep", "0"]],
+)
+def test_cli_sweep_mode_bad_combinations_are_one_line(argv, capsys):
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: command line: ") and err.count("\n") == 1
+
+
+def test_sweep_mode_phases_from_the_sweeps_timing(tmp_path, monkeypatch, capsys):
+    """``--sweep N``: the phases come from the sweep's own timing.json (the sweep
+    itself replaced here by a stub that writes one)."""
+    from ttavo_jax.studies import sweep as sweep_pkg
+    from ttavo_jax.studies.bench import sweep as bench_sweep
+
+    seen = {}
+
+    def fake_run_sweep(sweep, out, progress=True):
+        seen["sweep"] = sweep
+        out.mkdir(parents=True)
+        session = {
+            "total_s": 10.0,
+            "avoidability_s": 4.0,
+            "after_compile_wait_s": 1.0,
+            "groups": [
+                {"compile_s": 3.0, "compile_ahead_s": 2.0, "compile_wait_s": 0.5,
+                 "run_s": 5.0},
+                {"compile_s": 1.0, "compile_ahead_s": 0.0, "compile_wait_s": 0.0,
+                 "run_s": 1.0},
+            ],
+        }  # fmt: skip
+        (out / "timing.json").write_text(json.dumps({"sessions": [session]}))
+
+    monkeypatch.setattr(sweep_pkg, "run_sweep", fake_run_sweep)
+    record = bench_sweep.run_sweep_benchmark(7, lambda line: None)
+    assert seen["sweep"].scenarios == 7 and seen["sweep"].chunk_size == 7
+    assert record["runs_s"] == 6.0
+    assert record["compile_s"] == pytest.approx(2.5)  # 1 + 1 on the main, 0.5 waited
+    assert record["compile_thread_s"] == 2.0
+    assert record["classification_s"] == 5.0
+    assert record["generation_s"] == pytest.approx(10.0 - 6.0 - 2.5 - 1.0)
+    assert "classification" in bench_sweep.format_sweep(record)
