@@ -95,7 +95,7 @@ def test_cache_resumes_without_reclassifying(swept, monkeypatch):
     result, out = swept
     calls = []
     monkeypatch.setattr(
-        "ttavo_jax.studies.avoid.batch.classify",
+        "ttavo_jax.studies.avoid.batch.classify_many",
         lambda *a, **k: calls.append(1) or (_ for _ in ()).throw(AssertionError),
     )
     columns, record = sweep_avoid.sweep_avoidability(result, out)
