@@ -1,16 +1,18 @@
-"""Classify many encounters at once: :func:`avoid.classify.classify`, vmapped.
+"""Classify many encounters at once: :func:`avoid.classify.classify` for a batch.
 
 Each stage of the search (docs/avoidability.md, "Search") and the float64 check of
-its certificate run as ONE kernel call for a batch of encounters (``jax.vmap`` of the
-one-scenario kernels of :mod:`avoid.search` and :mod:`avoid.certificate`), instead of
-one call per encounter and maneuver. The classes are those of the one-by-one search
-(``search.search_one``), or better: stage 2 runs only where stage 1 gave no
-certificate, and only as far as it must (:func:`second_stage`), so an encounter is
-avoidable wherever the one-by-one search found a certificate, and where stage 1
-found one its reference margins are to the bit those of that maneuver (stage 1
-vmapped and the float64 check in a loop give the unbatched kernels' bits under the
-command's no-FMA flag; ``tests/avoid/test_many.py``). The proof runs per encounter,
-for the few without a certificate.
+its certificate run as ONE kernel call for a batch of encounters (a ``lax.map`` of
+the one-scenario kernels of :mod:`avoid.search` and :mod:`avoid.certificate` over the
+encounters), instead of one call per encounter and maneuver. A loop rather than a
+``vmap``: it gives the unbatched kernels' bits (a vmapped float64 norm, and a vmapped
+stage 2 after a few rounds, round differently) and took less CPU time than the vmap
+for stage 1, whose 320 maneuvers per encounter are wide enough. The classes are those
+of the one-by-one search (``search.search_one``), or better: stage 2 runs only where
+stage 1 gave no certificate, and only as far as it must (:func:`second_stage`), so an
+encounter is avoidable wherever the one-by-one search found a certificate; where the
+same maneuver is chosen, its reference margins are the same bits
+(``tests/avoid/test_many.py``). The proof runs per encounter, for the few without a
+certificate.
 
 Per batch (:func:`classify_many`):
 
@@ -71,12 +73,15 @@ _S1 = ("config", "n_steps", "model", "stride", "iterations")
 def scores_batch(
     config, params, scenarios, maneuvers, n_steps, model, stride, iterations
 ):
-    """(B, C) stage-1 scores of C shared maneuvers on B scenarios (leading axis)."""
+    """(B, C) stage-1 scores of C shared maneuvers on B scenarios (leading axis),
+    one scenario after the other in one kernel call."""
     one = functools.partial(
         scores_one, config, params, maneuvers=maneuvers, n_steps=n_steps, model=model,
         stride=stride, iterations=iterations,
     )  # fmt: skip
-    return jax.vmap(lambda s: one(scenario=s))(scenarios)
+    # A loop over the scenarios (each is 320 maneuvers wide already): less CPU
+    # than a vmap (measured 47.6 against 53.7 ms per encounter), same bits.
+    return jax.lax.map(lambda s: one(scenario=s), scenarios)
 
 
 @functools.partial(
@@ -85,14 +90,18 @@ def scores_batch(
 def cem_batch(
     config, params, scenarios, starts, keys, n_steps, model, settings, duration
 ):
-    """Stage 2 for B (scenario, start maneuver, key) rows: (best maneuvers, scores)."""
+    """Stage 2 for B (scenario, start maneuver, key) rows, one after the other in one
+    kernel call: (best maneuvers, scores)."""
 
-    def one(scenario, start, key):
+    def one(args):
+        scenario, start, key = args
         return cem(
             config, params, scenario, start, key, n_steps, model, settings, duration
         )
 
-    return jax.vmap(one)(scenarios, starts, keys)
+    # A loop, not a vmap: the one-by-one search's bits (a vmapped run differs in
+    # the last float32 bits after a few rounds).
+    return jax.lax.map(one, (scenarios, starts, keys))
 
 
 @functools.partial(jax.jit, static_argnames=("config", "n_steps", "model"))
