@@ -108,7 +108,7 @@ def classify_batch(
             "digest": np.asarray(digest),
         }
     todo = [i for i in range(n) if not data["done"][i]]
-    size = min(BLOCK, len(todo))
+    size = max(1, min(BLOCK, len(todo)))
     for start in range(0, len(todo), size):
         block = todo[start : start + size]
         rows = block + [block[-1]] * (size - len(block))  # one shape: one compile
