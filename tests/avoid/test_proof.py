@@ -280,6 +280,7 @@ def check_proof(proof, plain, params):
 
 
 # ------------------------------------------------------------------------- tests
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["speed", "release", "reach", "sweep"])
 def test_unavoidable_encounters_are_proven_and_reverified(cases, name):
     params, _, plain, proof = cases[name]

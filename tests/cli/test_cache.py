@@ -11,6 +11,7 @@ from pathlib import Path
 
 import jax
 import jaxlib
+import pytest
 from cli_data import ROOT, replace, run_cli, write
 from fast_compile import xla_flags
 
@@ -67,6 +68,7 @@ def test_main_in_a_process_leaves_the_cache_alone(capsys, monkeypatch):
     assert jax.config.jax_compilation_cache_dir == before
 
 
+@pytest.mark.slow
 def test_a_second_run_compiles_nothing(tmp_path):
     """The first ``ttavo simulate`` fills the cache, the second only reads it."""
     scenario = write(tmp_path, replace("duration = 40.0", "duration = 5.0"))

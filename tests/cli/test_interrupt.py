@@ -135,6 +135,7 @@ COMMANDS = {
 }
 
 
+@pytest.mark.slow
 def test_a_sweep_interrupted_early_and_late_resumes_to_the_same_bytes(tmp_path):
     """The quick variant: two moments (imports or compilation with a cold cache;
     running or writing without a cache)."""

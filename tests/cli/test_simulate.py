@@ -129,6 +129,7 @@ def test_bad_input_never_touches_existing_output(tmp_path, capsys):
     ]
 
 
+@pytest.mark.slow
 def test_simulate_writes_trajectory_and_prints_metrics(tmp_path, capsys, monkeypatch):
     scenario = write(tmp_path, GOOD)
     params = write(tmp_path, "[params]\nhorizon = 6.0\nrisk_distance = 25\n", "p.toml")
@@ -268,6 +269,7 @@ def test_json_and_rerun_from_trajectory(tmp_path, capsys, monkeypatch):
     assert code == 0 and json.loads(out)["metrics"] != record["metrics"]
 
 
+@pytest.mark.slow
 def test_rerun_keeps_float64(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     scenario = write(tmp_path, replace("duration = 40.0", "duration = 5.0"))

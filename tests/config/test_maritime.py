@@ -152,6 +152,7 @@ def test_export_import_round_trip():
         assert (b.length, b.beam) == (a.length, a.beam)
 
 
+@pytest.mark.slow
 def test_simulate_situation_file(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(maritime, "DURATION", 3.0)  # a short run of the same file
     path = write(tmp_path / "s.json", situation(CROSSING))
@@ -177,6 +178,7 @@ depth_layers = 2
 """
 
 
+@pytest.mark.slow
 def test_sweep_over_situation_files_and_export(tmp_path, capsys):
     (tmp_path / "sit").mkdir()
     write(tmp_path / "sit" / "a.json", situation(CROSSING))

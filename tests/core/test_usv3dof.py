@@ -165,6 +165,7 @@ def _circle(ys):
     return ys[i90, 0], abs(ys[i180, 1])
 
 
+@pytest.mark.slow
 def test_turning_circle_against_numpy():
     """Open-loop turn (port n_max, starboard 60 rad/s) after a straight run at full
     thrust: advance and tactical diameter within 0.5 % of the NumPy integration."""

@@ -101,6 +101,7 @@ def test_limits_hold_and_need_no_clipping(reference):
     assert np.all(traj.command_finite) and not np.any(traj.limit_violation)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference", PLANNERS)
 def test_no_future_no_batch_coupling_deterministic(reference):
     _, _, traj, metrics = _run(reference)

@@ -62,6 +62,7 @@ def _memory(state, rng, n, replan: bool) -> RhMemory:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("replan", [True, False])
 def test_limits_on_random_states(rng, replan):
     n = 64
@@ -116,6 +117,7 @@ def test_plan_fn_sees_only_the_observation():
     )
 
 
+@pytest.mark.slow
 def test_future_route_change_does_not_change_the_plan():
     """Same observations until the HROV reaches waypoint 2 → same commands."""
     sim = build(paper_scenario(planner="rh-search"), dtype=jnp.float32)
@@ -233,6 +235,7 @@ def test_refinement_perturbs_the_best_and_is_deterministic():
     assert np.all(near < 5 * rh_refine.REFINE_STEP_M[0])
 
 
+@pytest.mark.slow
 def test_replan_picks_a_safe_maneuver_when_one_exists():
     """A vessel parked on the HROV's track: tracking it is unsafe, the plan is not."""
     params = Params.create(jnp.float64)

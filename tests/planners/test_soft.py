@@ -149,6 +149,7 @@ def _margins(config, params, obs, memory):
     ],
     ids=["tta-vo", "tta-vo+all"],
 )
+@pytest.mark.slow
 def test_soft_step_converges_to_hard(states, changes):
     changes = dict(changes)
     params = Params.create(jnp.float64, weight_speed=changes.pop("weight_speed", 0.0))
@@ -231,6 +232,7 @@ def test_check_grads_soft_step(states):
         )
 
 
+@pytest.mark.slow
 def test_no_nan_gradients_on_random_states(states):
     """float32 (the tuning's default dtype; float64 is covered by check_grads and the
     finite differences of tests/studies/test_tuning.py), every extension on."""
@@ -301,6 +303,7 @@ def short():
     return config, sim.params, sim.scenario, sim.n_steps
 
 
+@pytest.mark.slow
 def test_rollout_step_is_checkpointed(short):
     config, params, scenario, n_steps = short
     planner = relaxation.configured(config)
@@ -314,6 +317,7 @@ def test_rollout_step_is_checkpointed(short):
     assert "checkpoint" in text or "remat" in text
 
 
+@pytest.mark.slow
 def test_relaxation_planner_is_the_soft_step(short):
     """TTA-VO's relaxation (the planner ``ttavo tune`` differentiates) is
     ``soft_plan_step`` with the temperatures of ``params.planner``."""

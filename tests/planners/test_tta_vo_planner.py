@@ -317,6 +317,7 @@ def check_against_reference(config, params, states, out, mem, scenario):
     ],
     ids=["tta-vo", "both+soft+guard", "planar-vo", "basic-vo", "all-extensions"],
 )
+@pytest.mark.slow
 def test_plan_step_matches_algorithm_1(batch, scenario, variant):
     """Mode, release, L_tet, r_disc, risk set and the argmin of J vs the rules."""
     config = Config(**variant)
@@ -551,6 +552,7 @@ def _outputs_close(a, b, atol):
             np.testing.assert_allclose(x, y, rtol=0, atol=atol)
 
 
+@pytest.mark.slow
 def test_jit_vs_no_jit(batch, scenario):
     obs, memory = scenario.make_state(batch)
     config = Config()

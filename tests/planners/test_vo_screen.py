@@ -92,6 +92,7 @@ def _pair_cases(rng, n, dtype, tight: bool):
     return tuple(map(cast, (r0, a, b, sd0, r_disc, v_obs, heading, v[:, 0], v[:, 1])))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 @pytest.mark.parametrize("tight", [False, True])
 def test_screen_decides_as_the_exact_test(dtype, tight):

@@ -72,6 +72,7 @@ VARIANTS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_engine_variants_decide_as_plan_step(variant):
     dtype, options = VARIANTS[variant]
@@ -83,6 +84,7 @@ def test_engine_variants_decide_as_plan_step(variant):
     np.testing.assert_array_equal(traj.L_tet, ref.tether_length)
 
 
+@pytest.mark.slow
 def test_setup_is_the_optimised_path(runs):
     config, fast, params, traj, metrics, _ = runs
     assert config == Config()  # paper defaults

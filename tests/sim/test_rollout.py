@@ -117,6 +117,7 @@ def ellipse_sd(point: np.ndarray, a: float, b: float, n: int = 20000) -> float:
 
 
 # --------------------------------------------------------------------------- motion
+@pytest.mark.slow
 def test_kinematic_usv_follows_command(kinematic):
     _, sim, tr, _ = kinematic
     dt = 0.1
@@ -235,6 +236,7 @@ def test_metrics_equal_recomputation(kinematic):
     assert json.loads(str(tr["metrics"])) == summary
 
 
+@pytest.mark.slow
 def test_basic_vo_measured_against_tether_domain():
     spec, _, tr, _ = run({**SHORT, "planner": "basic-vo"})
     np.testing.assert_allclose(tr["r_disc"], 4.0)
@@ -360,6 +362,7 @@ def test_noise_and_current_are_applied(kinematic):
     )
 
 
+@pytest.mark.slow
 def test_float32_rollout_under_x64():
     """float32 inputs stay float32 with jax_enable_x64 on (no silent promotion that
     would break the scan carry): the kernels build their constants in the inputs'

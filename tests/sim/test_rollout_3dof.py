@@ -11,6 +11,7 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ttavo_jax.cli.main import main
 from ttavo_jax.config.scenario import paper_scenario
@@ -59,6 +60,7 @@ def test_paper_scenario_rollout_under_3dof():
     assert np.all(p[:, 2] == p[0, 2])
 
 
+@pytest.mark.slow
 def test_simulate_and_avoid_cli_3dof(tmp_path, capsys):
     path = tmp_path / "enc.toml"
     path.write_text(SCENARIO)

@@ -188,6 +188,7 @@ def one_device(sweep_file, cache) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_two_devices_give_byte_identical_results(
     sweep_file, one_device, cache, tmp_path
 ):
@@ -204,6 +205,7 @@ def test_two_devices_give_byte_identical_results(
     assert (out / "sweep.json").read_text() == (one_device / "sweep.json").read_text()
 
 
+@pytest.mark.slow
 def test_resume_on_two_devices_a_sweep_started_on_one(
     sweep_file, one_device, cache, tmp_path
 ):
@@ -216,6 +218,7 @@ def test_resume_on_two_devices_a_sweep_started_on_one(
     assert session["runs_stored"] == 6 and session["groups"][0]["chunks"] == 2
 
 
+@pytest.mark.slow
 def test_two_processes_give_byte_identical_results_and_resume(
     sweep_file, one_device, cache, tmp_path
 ):
@@ -241,6 +244,7 @@ def test_two_processes_give_byte_identical_results_and_resume(
     assert session["processes"][0]["groups"][0]["chunks"] == 1
 
 
+@pytest.mark.slow
 def test_a_failing_process_stops_the_others(sweep_file, cache, tmp_path):
     # Process 1 resolves another sweep (seed): it refuses, process 0 stops too.
     other = tmp_path / "other.toml"

@@ -53,6 +53,7 @@ def rendered(tmp_path_factory):
     return code, tmp
 
 
+@pytest.mark.slow
 def test_five_second_run_renders_its_frames(rendered):
     code, tmp = rendered
     assert code == 0

@@ -32,6 +32,7 @@ def closed_loops():
     return jax_trajectory(case), case.params, case.scenario
 
 
+@pytest.mark.slow
 def test_planner_inputs_rebuild_the_recorded_memory(closed_loops):
     traj, params, scenario = closed_loops
     with jax.enable_x64(True):

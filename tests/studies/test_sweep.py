@@ -163,6 +163,7 @@ def tiny_run(tmp_path_factory):
     return sw, folder / "out", result
 
 
+@pytest.mark.slow
 def test_provenance_and_summary(tiny_run):
     sw, out, result = tiny_run
     manifest = json.loads((out / "sweep.json").read_text())

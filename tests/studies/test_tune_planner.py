@@ -162,6 +162,7 @@ def test_planner_without_differentiable_is_refused(tmp_path, capsys, reference):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_gradient_is_finite_and_nonzero_on_the_declared_parameters(tmp_path):
     cfg = load_tune(write(tmp_path, TINY))
     with jax.enable_x64(True):
