@@ -7,10 +7,8 @@ step ``search.py`` (rh-search's candidates, refinement and selection).
 
 from __future__ import annotations
 
-import functools
-
-from ttavo_jax.core.types import Command, Config, Observation, Params
-from ttavo_jax.planners.api import ParamSpec, Planner
+from ttavo_jax.core.types import Observation, Params
+from ttavo_jax.planners.api import ParamSpec
 from ttavo_jax.planners.rh_robust.search import (
     DEFAULTS,
     RobustMemory,
@@ -18,6 +16,7 @@ from ttavo_jax.planners.rh_robust.search import (
     robust_plan,
 )
 from ttavo_jax.planners.rh_search import READS as RH_READS
+from ttavo_jax.planners.rh_search import search_planner
 
 DESCRIPTION = (
     "rh-search on filtered obstacles, the HROV's planned route and the USV's own "
@@ -97,54 +96,12 @@ def init(params: Params, obs: Observation) -> RobustMemory:
     return RobustMemory.initial(params, obs)
 
 
-def _command(plan) -> Command:
-    diag = {
-        "mode": plan.mode,
-        "release": plan.release,
-        "velocity_nom": plan.v_nom,
-        "in_risk": plan.in_risk,
-        "r_disc": plan.r_disc,
-        "pre_empty": plan.pre_empty,
-        "window_overflow": plan.window_overflow,
-    }
-    return Command(plan.speed_cmd, plan.heading_cmd, plan.tether_length, diag)
-
-
-def _step(config: Config, params, obs, memory, dt):
-    plan, nxt = robust_plan(config, params, obs, memory, dt)
-    return _command(plan), nxt
-
-
-def _batch_step(config: Config, params, obs, memory, dt, capacity: int):
-    del capacity  # the search is skipped on steps where no scenario re-plans
-    plan, nxt = robust_batch_planner(config, params, dt)(obs, memory)
-    return _command(plan), nxt
-
-
-@functools.lru_cache(maxsize=64)
-def configured(config: Config) -> Planner:
-    """The planner for one static Config (cached: equal configs, the same planner)."""
-    return Planner(
-        name="rh-robust",
-        init=init,
-        step=functools.partial(_step, config),
-        batch_step=functools.partial(_batch_step, config),
-        params=PARAMS,
-        description=DESCRIPTION,
-        reads=READS,
-    )
-
-
-def _step_default(params, obs, state, dt):
-    return configured(Config(planner="rh-robust")).step(params, obs, state, dt)
-
-
-RH_ROBUST = Planner(
-    name="rh-robust",
-    init=init,
-    step=_step_default,
-    params=PARAMS,
-    configure=lambda config: configured(config.replace(planner="rh-robust")),
-    description=DESCRIPTION,
-    reads=READS,
+RH_ROBUST = search_planner(
+    "rh-robust",
+    init,
+    robust_plan,
+    robust_batch_planner,
+    DESCRIPTION,
+    READS,
+    PARAMS,
 )

@@ -35,7 +35,6 @@ from ttavo_jax.core.metrics import step_metrics
 from ttavo_jax.core.types import MODE_EVASIVE, MODE_NOMINAL, Config, Observation, Params
 from ttavo_jax.core.vehicles import obstacles_at
 from ttavo_jax.planners.rh_robust import estimate, predict
-from ttavo_jax.planners.rh_search import refine as rh_refine
 from ttavo_jax.planners.rh_search import search as rh
 from ttavo_jax.planners.rh_search.search import Maneuvers, RhPlan
 
@@ -201,38 +200,8 @@ def predicted_margins(config, params, obs, memory, m, dt):
 
 
 def choose(config, params, obs, memory, dt):
-    """Re-plan (rh-search's candidates, refinement and selection on these scores)."""
-    pool = rh.candidates(obs, memory)
-    score = jax.vmap(
-        functools.partial(predicted_margins, config, params, obs, memory, dt=dt)
-    )
-    margin, cost, d_bd_min = score(pool)
-    draws = rh_refine.design(margin.dtype)
-    for r in range(rh_refine.rounds()):
-        order = rh_refine.rank(margin, cost, params.rh_margin_cap)
-        new = rh_refine.perturb(
-            pool, order, r, obs.hrov_position[:2], params.rh_horizon, draws
-        )
-        scored = score(new)
-        pool = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), pool, new)
-        margin, cost, d_bd_min = (
-            jnp.concatenate([a, b])
-            for a, b in zip((margin, cost, d_bd_min), scored, strict=True)
-        )
-    capped = jnp.minimum(margin, params.rh_margin_cap)
-    best = jnp.max(capped)
-    switch = jnp.where(jnp.arange(cost.shape[0]) == 0, 0.0, params.rh_switch_cost)
-    total = jnp.where(capped >= best - rh.MARGIN_TOL, cost + switch, jnp.inf)
-    i = jnp.argmin(total)
-    chosen = dataclasses.replace(
-        memory,
-        offset=pool.offset[i],
-        anchor=pool.anchor[i],
-        anchored=pool.anchored[i],
-        offset2=pool.offset2[i],
-        switch_in=pool.switch[i],
-    )
-    return chosen, jnp.max(margin), d_bd_min[i] <= params.rh_margin_cap
+    """Re-plan: rh-search's candidates, refinement and selection on these scores."""
+    return rh.choose(config, params, obs, memory, dt, margins=predicted_margins)
 
 
 def act(config, params, obs, memory, dt, best_margin, in_risk):

@@ -50,39 +50,50 @@ def _command(plan) -> Command:
     return Command(plan.speed_cmd, plan.heading_cmd, plan.tether_length, diag)
 
 
-def _step(config: Config, params, obs, memory, dt):
-    plan, nxt = rh_plan(config, params, obs, memory, dt)
-    return _command(plan), nxt
+def search_planner(name, init, plan, batch_planner, description, reads, params=()):
+    """A receding-horizon search as a :class:`Planner` (rh-search, rh-robust).
 
+    ``plan(config, params, obs, memory, dt) -> (RhPlan, memory)`` is one scenario's
+    step and ``batch_planner(config, params, dt)`` its batched ``plan_fn`` (the
+    candidate search skipped on steps where no scenario re-plans). The planner
+    configures itself with the static :class:`Config` (cached per config).
+    """
 
-def _batch_step(config: Config, params, obs, memory, dt, capacity: int):
-    del capacity  # the search is skipped on steps where no scenario re-plans
-    plan, nxt = rh_batch_planner(config, params, dt)(obs, memory)
-    return _command(plan), nxt
+    def step(config, params_, obs, memory, dt):
+        out, nxt = plan(config, params_, obs, memory, dt)
+        return _command(out), nxt
 
+    def batch_step(config, params_, obs, memory, dt, capacity: int):
+        del capacity  # the search is skipped on steps where no scenario re-plans
+        out, nxt = batch_planner(config, params_, dt)(obs, memory)
+        return _command(out), nxt
 
-@functools.lru_cache(maxsize=64)
-def configured(config: Config) -> Planner:
-    """The planner for one static Config (cached: equal configs, the same planner)."""
+    @functools.lru_cache(maxsize=64)
+    def configured(config: Config) -> Planner:
+        return Planner(
+            name=name,
+            init=init,
+            step=functools.partial(step, config),
+            batch_step=functools.partial(batch_step, config),
+            params=params,
+            description=description,
+            reads=reads,
+        )
+
+    def step_default(params_, obs, state, dt):
+        return configured(Config(planner=name)).step(params_, obs, state, dt)
+
     return Planner(
-        name="rh-search",
+        name=name,
         init=init,
-        step=functools.partial(_step, config),
-        batch_step=functools.partial(_batch_step, config),
-        description=DESCRIPTION,
-        reads=READS,
+        step=step_default,
+        params=params,
+        configure=lambda config: configured(config.replace(planner=name)),
+        description=description,
+        reads=reads,
     )
 
 
-def _step_default(params, obs, state, dt):
-    return configured(Config(planner="rh-search")).step(params, obs, state, dt)
-
-
-RH_SEARCH = Planner(
-    name="rh-search",
-    init=init,
-    step=_step_default,
-    configure=lambda config: configured(config.replace(planner="rh-search")),
-    description=DESCRIPTION,
-    reads=READS,
+RH_SEARCH = search_planner(
+    "rh-search", init, rh_plan, rh_batch_planner, DESCRIPTION, READS
 )

@@ -318,16 +318,25 @@ def predicted_margins(
 
 
 def choose(
-    config: Config, params: Params, obs: Observation, memory: RhMemory, dt: ArrayLike
+    config: Config,
+    params: Params,
+    obs: Observation,
+    memory: RhMemory,
+    dt: ArrayLike,
+    margins=None,
 ) -> tuple[RhMemory, jax.Array, jax.Array]:
     """Re-plan: the new maneuver in ``memory``, best margin (), in-risk mask (N,).
 
     The fixed candidates are scored, then refined (``rh_refine``) around the best;
     the selection runs over all of them (index 0 stays the current maneuver).
+    ``margins`` scores one maneuver (``predicted_margins``' signature and outputs;
+    default :func:`predicted_margins`); rh-robust passes its own predictions.
     """
     pool = candidates(obs, memory)
     score = jax.vmap(
-        functools.partial(predicted_margins, config, params, obs, memory, dt=dt)
+        functools.partial(
+            margins or predicted_margins, config, params, obs, memory, dt=dt
+        )
     )
     margin, cost, d_bd_min = score(pool)
     draws = rh_refine.design(margin.dtype)
