@@ -18,10 +18,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ttavo_jax.avoid.certificate import Maneuver, verify
+from ttavo_jax.avoid.classes import (  # noqa: F401 (re-exported)
+    AVOIDABLE,
+    CLASSES,
+    UNAVOIDABLE,
+    UNDECIDED,
+)
 from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings
-
-AVOIDABLE, UNAVOIDABLE, UNDECIDED = "avoidable", "unavoidable", "undecided"
-CLASSES = (AVOIDABLE, UNAVOIDABLE, UNDECIDED)
 
 
 @dataclasses.dataclass(frozen=True)

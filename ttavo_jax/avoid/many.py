@@ -336,7 +336,7 @@ def _check(config, params, scenarios, pending, n_steps, model):
 
 def _outcomes(params, scenarios, ok, stage, d64, t64, n_steps, model, prove):
     """The class of every row: a certificate, else the proof where it succeeds."""
-    from ttavo_jax.avoid.classify import AVOIDABLE, UNAVOIDABLE, UNDECIDED
+    from ttavo_jax.avoid.classes import AVOIDABLE, UNAVOIDABLE, UNDECIDED
     from ttavo_jax.avoid.proof import ARGUMENTS, prove_unavoidable
 
     out = []
