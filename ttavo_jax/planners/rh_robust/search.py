@@ -31,9 +31,7 @@ from jax.typing import ArrayLike
 from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm
 from ttavo_jax.core.guidance import los_nominal
-from ttavo_jax.core.metrics import step_metrics
 from ttavo_jax.core.types import MODE_EVASIVE, MODE_NOMINAL, Config, Observation, Params
-from ttavo_jax.core.vehicles import obstacles_at
 from ttavo_jax.planners.rh_robust import estimate, predict
 from ttavo_jax.planners.rh_search import search as rh
 from ttavo_jax.planners.rh_search.search import Maneuvers, RhPlan
@@ -177,26 +175,11 @@ def predicted_margins(config, params, obs, memory, m, dt):
     tether term is 40·min_j(m_tet,j − slack_j/2).
     """
     t, usv, hrov = _path(params, obs, memory, m)
-    depth = obs.usv_position[2] - obs.hrov_position[2]
-    d_xy = safe_norm(usv - hrov)
-    d3 = jnp.sqrt(d_xy**2 + depth**2)
+    d_xy, d3 = rh.path_distances(obs, usv, hrov)
     length, slack = _schedule(params, memory, t, d3, dt)
-    prev = jnp.concatenate([memory.tether_length[None], length[:-1]])
-    prev = jnp.maximum(prev, length)
-
-    def at(tj, p, hp, lp, lj, d3j, dxyj):
-        seen = obstacles_at(obs.obstacles, tj)
-        p3 = jnp.concatenate([p, obs.usv_position[2:]])
-        h3 = jnp.concatenate([hp, obs.hrov_position[2:]])
-        o = dataclasses.replace(obs, usv_position=p3, hrov_position=h3, obstacles=seen)
-        r = tether_radius(config, params, o, lp)
-        return step_metrics(p, seen, r, params.hull_radius, lj, d3j, dxyj)
-
-    sm = jax.vmap(at)(t, usv, hrov, prev, length, d3, d_xy)
-    d_bd_min = jnp.min(sm.d_bd, axis=0)
-    tether_score = rh.TETHER_SCORE_GAIN * jnp.min(sm.m_tet - 0.5 * slack)
-    margin = jnp.minimum(jnp.min(d_bd_min), tether_score)
-    return margin, jnp.mean(d_xy), d_bd_min
+    return rh.score_path(
+        config, params, obs, memory, t, usv, hrov, d_xy, d3, length, slack
+    )
 
 
 def choose(config, params, obs, memory, dt):

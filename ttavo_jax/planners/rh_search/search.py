@@ -292,10 +292,26 @@ def predicted_margins(
     this one, see below) and the predicted obstacles.
     """
     t, usv, hrov = predict_path(params, obs, m, memory.current)
+    d_xy, d3 = path_distances(obs, usv, hrov)
+    length = tether_plan(params, memory.tether_length, d3, dt)
+    return score_path(
+        config, params, obs, memory, t, usv, hrov, d_xy, d3, length, TETHER_SLACK
+    )
+
+
+def path_distances(obs: Observation, usv: jax.Array, hrov: jax.Array):
+    """d_xy (J,) m and d_UH (J,) m along predicted paths (J, 2), observed depth."""
     depth = obs.usv_position[2] - obs.hrov_position[2]
     d_xy = safe_norm(usv - hrov)
-    d3 = jnp.sqrt(d_xy**2 + depth**2)
-    length = tether_plan(params, memory.tether_length, d3, dt)
+    return d_xy, jnp.sqrt(d_xy**2 + depth**2)
+
+
+def score_path(config, params, obs, memory, t, usv, hrov, d_xy, d3, length, slack):
+    """Margin (), cost (), d_bd,min (N,) m of one predicted path and tether schedule.
+
+    ``t`` (J,) s, ``usv`` / ``hrov`` (J, 2) m, ``d_xy`` / ``d3`` / ``length`` (J,) m,
+    ``slack`` m (scalar or (J,)): the tether term is 40·min_j(m_tet,j − slack_j/2).
+    """
     # The metrics take r_disc from L of the previous step. Between two coarse
     # samples L moves by up to L̇_rel·h, so the radius of sample j is taken from the
     # longer of L_{j−1} and L_j: never smaller than at any step in between.
@@ -312,7 +328,7 @@ def predicted_margins(
 
     sm = jax.vmap(at)(t, usv, hrov, prev, length, d3, d_xy)
     d_bd_min = jnp.min(sm.d_bd, axis=0)  # (N,)
-    tether_score = TETHER_SCORE_GAIN * (jnp.min(sm.m_tet) - 0.5 * TETHER_SLACK)
+    tether_score = TETHER_SCORE_GAIN * jnp.min(sm.m_tet - 0.5 * slack)
     margin = jnp.minimum(jnp.min(d_bd_min), tether_score)
     return margin, jnp.mean(d_xy), d_bd_min
 
