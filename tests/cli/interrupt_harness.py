@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -31,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[2]
 MODES = ("cold", "warm", "off")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PROBLEMS = ("traceback", "exception", "segmentation", "warning:", "error:")
+RETRIES = 3  # tries of a moment that came too late (check_command's retry_early)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,10 +150,19 @@ def _same_bytes(a: Path, b: Path, names: Sequence[str]) -> None:
 
 
 def check_command(
-    cmd: Command, tmp: Path, moments: Sequence[float], modes: Sequence[str] = MODES
+    cmd: Command,
+    tmp: Path,
+    moments: Sequence[float],
+    modes: Sequence[str] = MODES,
+    retry_early: bool = False,
 ):
     """Interrupt ``cmd`` at ``moments`` (fractions of its uninterrupted duration,
-    0 → the launcher's start) and check every run; returns the record per moment."""
+    0 → the launcher's start) and check every run; returns the record per moment.
+
+    With ``retry_early``, a moment that came after the run's end (exit 0) is tried
+    again up to :data:`RETRIES` times, each half as late: the suite's few moments
+    must each interrupt, whatever the machine's load does to the run's duration.
+    """
     shared = tmp / "cache"
     code, err, cold_s = _run(cmd, tmp / "reference", _env("cold", shared))
     assert code == 0, err
@@ -169,10 +180,17 @@ def check_command(
         env = _env(mode, cache)
         at = boot + fraction * max(durations[mode] - boot, 0.0)
         work = tmp / f"moment-{i}"
-        code, err, seconds = _run(cmd, work, env, stop_at=at)
+        for _ in range(RETRIES + 1):
+            shutil.rmtree(work, ignore_errors=True)
+            code, err, seconds = _run(cmd, work, env, stop_at=at)
+            where = f"{cmd.name} interrupted at {at:.2f} s ({mode} cache)"
+            assert "Traceback" not in err and "Segmentation" not in err, (where, err)
+            if code != 0 or not retry_early:
+                break
+            # The run was over before the moment (this run was faster than the
+            # reference, e.g. on a machine whose load dropped): try half as late.
+            at = boot + 0.5 * (at - boot)
         records.append((round(at, 2), mode, code, round(seconds, 2)))
-        where = f"{cmd.name} interrupted at {at:.2f} s ({mode} cache)"
-        assert "Traceback" not in err and "Segmentation" not in err, (where, err)
         if code == 0:  # the run was over before the moment
             continue
         # What the command printed before (bench's progress lines), then one line.

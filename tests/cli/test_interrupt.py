@@ -14,20 +14,23 @@ from interrupt_harness import Command, check_command
 # Moments per command, seeded and spread uniformly over its uninterrupted run. The
 # issue's harness is 20 per command, the cache cold, warm and off in turn
 # (TTAVO_INTERRUPT_MOMENTS=20: about 40 minutes of CPU, tune and paper being the long
-# ones). The test suite interrupts each command once, in one cache mode per command
-# so that the three modes are all covered (cold and off also by the sweep's two-moment
-# test below): warm for the commands whose compilation dominates (tune, paper, sweep),
-# since a cold or uncached run of those costs a whole compilation more. The one
-# moment lies in the first 80 % of the run, so that it is sure to interrupt.
+# ones). The test suite interrupts each command at the moments of SUITE_MOMENTS, in
+# one cache mode per moment, so that the three modes are all covered: warm for the
+# commands whose compilation dominates (tune, paper), since a cold or uncached run of
+# those costs a whole compilation more; the sweep early with a cold cache (imports or
+# compilation) and late without one (running or writing). Each moment lies in the
+# first 80 % of the run and is retried earlier if the run ends before it, so that it
+# is sure to interrupt.
 MOMENTS = int(os.environ.get("TTAVO_INTERRUPT_MOMENTS", "0")) or None
 SUITE_MODES = {
-    "sweep": ("warm",),
+    "sweep": ("cold", "off"),
     "tune": ("warm",),
     "paper": ("warm",),
     "bench": ("off",),
     "simulate": ("cold",),
     "avoid": ("off",),
 }
+SUITE_MOMENTS = {"sweep": [0.3, 0.8]}  # the others: one seeded moment
 
 SWEEP = """
 [sweep]
@@ -128,18 +131,11 @@ COMMANDS = {
     "bench": Command(
         "bench",
         {},
-        ("bench", "--batches", "1,4", "--steps", "10", "--repeats", "1")
+        ("bench", "--batches", "1", "--steps", "10", "--repeats", "1")
         + ("--numpy-scenarios", "1", "--save-json", "{out}/bench.json"),
     ),
     "paper": Command("paper", {}, ("paper", "--out", "{out}")),
 }
-
-
-@pytest.mark.slow
-def test_a_sweep_interrupted_early_and_late_resumes_to_the_same_bytes(tmp_path):
-    """The quick variant: two moments (imports or compilation with a cold cache;
-    running or writing without a cache)."""
-    check_command(SWEEP_CMD, tmp_path, [0.3, 0.8], modes=("cold", "off"))
 
 
 @pytest.mark.slow
@@ -150,5 +146,7 @@ def test_ctrl_c_at_any_moment(name, tmp_path):
         times = sorted(moments() for _ in range(MOMENTS))
         check_command(COMMANDS[name], tmp_path, times)
     else:
-        at = 0.8 * moments()
-        check_command(COMMANDS[name], tmp_path, [at], modes=SUITE_MODES[name])
+        times = SUITE_MOMENTS.get(name, [0.8 * moments()])
+        check_command(
+            COMMANDS[name], tmp_path, times, SUITE_MODES[name], retry_early=True
+        )

@@ -157,3 +157,24 @@ def test_the_sweep_report_writes_the_bytes_an_animation_maker_returns(tmp_path):
     report.write_report(tmp_path, synthetic_inputs(), figures=[*report.FIGURES, maker])
     assert (tmp_path / "avoid_failure_7.gif").read_bytes() == data
     assert (tmp_path / "safe_rate.png").stat().st_size > 1000
+
+
+def test_frames_show_the_moving_artists(rendered):
+    """Blitting draws the vessels, the USV and the clock on every frame: frames
+    differ from one another and from the bare background."""
+    _, tmp = rendered
+    traj = load_trajectory(tmp / "run.npz")
+    frames = list(animate.encounter_frames([("planner", traj)]))
+    assert len(frames) == len(animate.frame_steps(traj["t"]))
+    assert frames[0].shape[-1] == 4 and frames[0].dtype == np.uint8
+    assert all(not np.array_equal(a, b) for a, b in zip(frames, frames[1:]))
+
+
+@pytest.mark.skipif(
+    not animation.writers.is_available("ffmpeg"), reason="ffmpeg is not installed"
+)
+def test_mp4_with_ffmpeg(rendered):
+    _, tmp = rendered
+    traj = load_trajectory(tmp / "run.npz")
+    data = animate.animation_bytes([("planner", traj)], "mp4")
+    assert data[4:8] == b"ftyp" and len(data) > 1_000

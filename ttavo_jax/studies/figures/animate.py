@@ -6,21 +6,23 @@ obstacles), the HROV with its track, and each vessel's hull with its planar doma
 D_obs (ellipse, semi-axes √3L/2, √3B/2). Two panels show a planner's run beside the
 reference trajectory of the same encounter. Frames are subsampled in time
 (:func:`frame_steps`) and drawn at a low resolution, so that 120 s of encounter stays
-near 1 MB. Built on a plain :class:`~matplotlib.figure.Figure` (no ``pyplot``) with
-:class:`~matplotlib.animation.FuncAnimation` and matplotlib's writers; nothing here is
-imported unless an animation is asked for.
+near 1 MB. Built on a plain :class:`~matplotlib.figure.Figure` (no ``pyplot``): the
+figure is drawn once and each frame blits the moving artists onto it; Pillow encodes a
+GIF, ffmpeg an MP4. Nothing here is imported unless an animation is asked for.
 """
 
 from __future__ import annotations
 
+import io
 import os
+import subprocess
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib import animation
+from matplotlib import animation, rcParams
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse
@@ -120,6 +122,13 @@ class _PanelArtists:
             0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=8
         )
         ax.set_title(title, fontsize=9)
+        self.ax = ax
+        self.moving = [
+            self.usv_trail, self.usv, self.hrov_trail, self.hrov, self.disc,
+            *self.domains, *self.hulls, self.clock,
+        ]  # fmt: skip
+        for artist in self.moving:  # drawn per frame, not in the background
+            artist.set_animated(True)
 
     def show(self, time_s: float) -> None:
         tr = self.traj
@@ -144,22 +153,29 @@ class _PanelArtists:
 _KEYS = ("t", "p_usv", "p_hrov", "p_obs", "psi_obs", "obs_dims", "r_tether")
 
 
-def encounter_animation(
+def encounter_frames(
     panels: Sequence[Panel],
     title: str = "",
     frame_step_s: float = FRAME_STEP_S,
-) -> animation.FuncAnimation:
-    """The animation of one or more runs of the same encounter, side by side.
+) -> Iterator[np.ndarray]:
+    """The frames of one or more runs of the same encounter, side by side.
+
+    The figure (axes, ticks, legend, the faint full tracks) is drawn once; each frame
+    restores that background and draws only the moving artists on it (blitting), so
+    a frame costs a fraction of a full figure draw.
 
     Args:
         panels: (title, trajectory arrays) per panel; the first one's times set the
             frames (:func:`frame_steps`), the others are shown at the same times.
         title: the figure's title.
         frame_step_s: s of encounter between two frames.
+
+    Yields:
+        (H, W, 4) uint8 RGBA images at :data:`DPI`.
     """
     width, height = PANEL_SIZE
-    fig = Figure(figsize=(width * len(panels), height), layout="constrained")
-    FigureCanvasAgg(fig)
+    fig = Figure(figsize=(width * len(panels), height), dpi=DPI, layout="constrained")
+    canvas = FigureCanvasAgg(fig)
     axes = np.atleast_1d(fig.subplots(1, len(panels), sharex=True, sharey=True))
     x0, x1, y0, y1 = _extent(panels)
     drawn = []
@@ -179,17 +195,17 @@ def encounter_animation(
     times = t[frame_steps(t, frame_step_s)]
     for panel in drawn:
         panel.show(float(times[-1]))  # the widest labels, for the layout
-    fig.canvas.draw()
+    canvas.draw()
     fig.set_layout_engine("none")  # lay out once, not at every frame
-
-    def update(time_s: float) -> list:
+    canvas.draw()  # the background: every artist but the moving ones
+    background = canvas.copy_from_bbox(fig.bbox)
+    for time_s in times:
+        canvas.restore_region(background)
         for panel in drawn:
             panel.show(float(time_s))
-        return []
-
-    return animation.FuncAnimation(
-        fig, update, frames=times, init_func=lambda: [], blit=False, repeat=False
-    )
+            for artist in panel.moving:
+                panel.ax.draw_artist(artist)
+        yield np.array(canvas.buffer_rgba())
 
 
 def animation_bytes(
@@ -198,10 +214,39 @@ def animation_bytes(
     title: str = "",
     frame_step_s: float = FRAME_STEP_S,
 ) -> bytes:
-    """The encoded file of :func:`encounter_animation` (``gif`` or ``mp4``)."""
-    anim = encounter_animation(panels, title, frame_step_s)
-    writer_cls = animation.writers[WRITERS[fmt]]
+    """The encoded file of :func:`encounter_frames` (``gif`` or ``mp4``, at
+    :data:`FPS` frames per second)."""
+    frames = encounter_frames(panels, title, frame_step_s)
+    if fmt == "gif":
+        from PIL import Image
+
+        images = [Image.fromarray(frame) for frame in frames]
+        buf = io.BytesIO()
+        images[0].save(
+            buf,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=int(1000 / FPS),
+            loop=0,
+        )
+        return buf.getvalue()
+    return _mp4_bytes(list(frames))
+
+
+def _mp4_bytes(frames: list[np.ndarray]) -> bytes:
+    """Raw RGBA frames encoded by ffmpeg (H.264, even frame sides)."""
+    h, w = frames[0].shape[:2]
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / f"animation.{fmt}"
-        anim.save(str(path), writer=writer_cls(fps=FPS), dpi=DPI)
+        path = Path(tmp) / "animation.mp4"
+        cmd = [
+            rcParams["animation.ffmpeg_path"],
+            "-loglevel", "error",
+            "-f", "rawvideo", "-pix_fmt", "rgba", "-s", f"{w}x{h}",
+            "-r", str(FPS), "-i", "-",
+            "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            "-vcodec", "libx264", "-pix_fmt", "yuv420p", str(path),
+        ]  # fmt: skip
+        data = b"".join(frame.tobytes() for frame in frames)
+        subprocess.run(cmd, input=data, check=True, capture_output=True)
         return path.read_bytes()
