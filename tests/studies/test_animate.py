@@ -4,6 +4,7 @@ simulation; no rendering code touched by a run that does not ask for it."""
 
 from __future__ import annotations
 
+import itertools
 import sys
 
 import numpy as np
@@ -167,7 +168,7 @@ def test_frames_show_the_moving_artists(rendered):
     frames = list(animate.encounter_frames([("planner", traj)]))
     assert len(frames) == len(animate.frame_steps(traj["t"]))
     assert frames[0].shape[-1] == 4 and frames[0].dtype == np.uint8
-    assert all(not np.array_equal(a, b) for a, b in zip(frames, frames[1:]))
+    assert all(not np.array_equal(a, b) for a, b in itertools.pairwise(frames))
 
 
 @pytest.mark.skipif(
