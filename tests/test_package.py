@@ -43,3 +43,22 @@ def test_import_changes_no_environment_and_no_jax_config():
     )
     changed = json.loads(out.stdout.strip().splitlines()[-1])
     assert changed == {"env": [], "config": []}
+
+
+NO_JAX_PROBE = r"""
+import contextlib, io, sys
+from ttavo_jax.cli.main import main
+out = io.StringIO()
+with contextlib.redirect_stdout(out):
+    codes = [main(["--version"]), main(["bench", "--help"]), main(["sweep", "--help"])]
+print(codes, "ttavo" in out.getvalue(), sorted(m for m in sys.modules if m == "jax"))
+"""
+
+
+def test_version_and_help_start_without_jax():
+    """``ttavo --version`` and every ``--help`` build the whole parser tree, and
+    import JAX for none of it (the name lists live in JAX-free leaf modules)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", NO_JAX_PROBE], capture_output=True, text=True, check=True
+    )
+    assert proc.stdout.split("\n")[0] == "[0, 0, 0] True []", proc.stdout

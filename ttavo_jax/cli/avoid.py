@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ttavo_jax.core.types import MODELS
+from ttavo_jax.core.names import MODELS
 
 
 def register(subparsers) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.core.types import MODELS
+from ttavo_jax.core.names import MODELS
 from ttavo_jax.studies.bench import (
     DEFAULT_BATCHES,
     DEFAULT_CAPACITY,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ttavo_jax.core.types import MODELS
+from ttavo_jax.core.names import MODELS
 
 
 def register(subparsers) -> None:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from ttavo_jax.config.kit import ConfigError
-from ttavo_jax.core.types import MODELS
+from ttavo_jax.core.names import MODELS
 
 
 def register(subparsers) -> None:

@@ -19,11 +19,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-HEADING_SIDES = ("starboard", "both")
-ENVELOPE_MODES = ("sampled", "exact")
-RISK_SCREENINGS = ("center", "domain")
-EMERGENCIES = ("stop", "max-clearance")
-TETHER_CONSTRAINTS = ("hard", "soft")
+from ttavo_jax.core.names import (  # noqa: F401  (re-exported)
+    EMERGENCIES,
+    ENVELOPE_MODES,
+    HEADING_SIDES,
+    MODELS,
+    RISK_SCREENINGS,
+    TETHER_CONSTRAINTS,
+)
 
 MODE_NOMINAL, MODE_EVASIVE, MODE_EMERGENCY = 0, 1, 2
 
@@ -346,7 +349,6 @@ class PlanOutput:
     window_overflow: jax.Array
 
 
-MODELS = ("kinematic", "first-order", "3dof")
 
 
 @jax.tree_util.register_dataclass

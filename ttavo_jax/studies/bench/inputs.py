@@ -33,9 +33,9 @@ from ttavo_jax.core.types import (
 )
 from ttavo_jax.core.vehicles import first_route_direction
 from ttavo_jax.sim.rollout import windowed
+from ttavo_jax.studies.bench.defaults import DEFAULT_SEED
 from ttavo_jax.studies.bench.numpy_baseline import numpy_rollout
 
-DEFAULT_SEED = 0
 
 # Closest-approach times (s) of the three paper vessels to the USV's straight path
 # (x = 1.2 t), drawn per scenario: vessel 1 (head-on) enters the 30 m risk set at

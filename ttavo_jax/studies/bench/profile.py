@@ -54,7 +54,13 @@ from ttavo_jax.planners.tta_vo.vo import (
     screened_forbidden,
     velocity_clearance,
 )
-from ttavo_jax.studies.bench.inputs import DEFAULT_SEED, StateBatch, recorded_states
+from ttavo_jax.studies.bench.defaults import (
+    DEFAULT_SEED,
+    DEFAULT_STEPS,
+    NUMPY_SCENARIOS,
+    PROFILE_BATCH,
+)
+from ttavo_jax.studies.bench.inputs import StateBatch, recorded_states
 from ttavo_jax.studies.bench.roofline import (
     FLOP_CATEGORIES,
     LANES_PER_CYCLE,
@@ -64,14 +70,11 @@ from ttavo_jax.studies.bench.roofline import (
     xla_flops,
 )
 from ttavo_jax.studies.bench.throughput import (
-    DEFAULT_STEPS,
-    NUMPY_SCENARIOS,
     capacity_for,
     machine_info,
     time_function,
 )
 
-PROFILE_BATCH = 1024
 PROFILE_ROUNDS = 3  # interleaved timing rounds of the profile
 NAME_WIDTH = 42  # printed tables: the longest part name and a space
 

@@ -48,18 +48,20 @@ from ttavo_jax.core.vehicles import first_route_direction, usv_at_rest, usv_step
 from ttavo_jax.planners.tta_vo.batch import batch_planner
 from ttavo_jax.runtime import provenance
 from ttavo_jax.sim.rollout import rollout_batch, windowed
-from ttavo_jax.studies.bench.inputs import (
+from ttavo_jax.studies.bench.defaults import (
+    DEFAULT_BATCHES,
+    DEFAULT_CAPACITY,
     DEFAULT_SEED,
+    DEFAULT_STEPS,
+    NUMPY_SCENARIOS,
+)
+from ttavo_jax.studies.bench.inputs import (
     StateBatch,
     encounter_batch,
     recorded_states,
 )
 
-DEFAULT_BATCHES = (1, 64, 1024, 4096)
-DEFAULT_STEPS = 300  # K: 30 s at Δt = 0.1 s
-DEFAULT_CAPACITY = 128  # compaction slots (docs/design.md, "Cost of one planner step")
 MODES_CHUNK = 128  # scenarios per run when counting the rollout modes
-NUMPY_SCENARIOS = 16  # NumPy baseline runs: timed, and the planner-step states
 
 
 # --------------------------------------------------------------------------------------
