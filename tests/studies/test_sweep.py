@@ -26,6 +26,7 @@ from ttavo_jax.core.types import PARAM_KEYS, RH_PARAM_KEYS
 from ttavo_jax.studies.sweep import chunks as store
 from ttavo_jax.studies.sweep import engine as sweep
 from ttavo_jax.studies.sweep import outputs as sweep_outputs
+from ttavo_jax.studies.sweep import runner
 from ttavo_jax.studies.sweep.table import results_columns
 
 PROVENANCE_KEYS = {"ttavo_jax", "git_commit", "python", "jax", "numpy", "xla_flags",
@@ -50,13 +51,13 @@ def test_one_compilation_per_static_combination(tmp_path):
     )
     sw = load_sweep(path)
     assert len(sw.points) == 4 and len(sw.groups()) == 2
-    before = dict(sweep.TRACE_COUNTS)
-    compiled_before = dict(sweep.COMPILE_COUNTS)
+    before = dict(runner.TRACE_COUNTS)
+    compiled_before = dict(runner.COMPILE_COUNTS)
     result = sweep.run_sweep(sw, tmp_path / "out", progress=False)
-    traces = {k: v - before.get(k, 0) for k, v in sweep.TRACE_COUNTS.items()}
+    traces = {k: v - before.get(k, 0) for k, v in runner.TRACE_COUNTS.items()}
     traces = {k: v for k, v in traces.items() if v}
     compiled = {
-        k: v - compiled_before.get(k, 0) for k, v in sweep.COMPILE_COUNTS.items()
+        k: v - compiled_before.get(k, 0) for k, v in runner.COMPILE_COUNTS.items()
     }
     compiled = {k: v for k, v in compiled.items() if v}
     # 3 points × 5 scenarios = 8 chunks for tta-vo, 3 for basic-vo: two traces, and
@@ -103,7 +104,7 @@ def test_memory_estimate_bounds_the_compiled_chunk(tmp_path):
     (config, model), _ = sw.groups()[0]
     with sweep.x64(sw):
         params = sweep._stack([sw.points[0].params(np.float64)] * 8)
-        fn = sweep.chunk_function(windowed(config, params), model, sw.n_steps, 8)
+        fn = runner.chunk_function(windowed(config, params), model, sw.n_steps, 8)
         mem = fn.lower(params, scen).compile().memory_analysis()
     used = (
         mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes

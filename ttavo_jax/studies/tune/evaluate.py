@@ -19,7 +19,7 @@ import numpy as np
 from ttavo_jax.config.tune import TuneConfig
 from ttavo_jax.core.types import PARAM_KEYS, Params
 from ttavo_jax.sim.rollout import windowed
-from ttavo_jax.studies.sweep.engine import chunk_function
+from ttavo_jax.studies.sweep.runner import chunk_function
 from ttavo_jax.studies.sweep.statistics import mcnemar_exact, wilson_interval
 from ttavo_jax.studies.tune.result import TuneResult
 
