@@ -18,8 +18,9 @@ obstacles' and the HROV's future is known (no observation noise).
 The search space is a family of feedback maneuvers (:class:`Maneuver`): track a target
 point that is an offset from the HROV (``anchored = 0``) or from the USV's start
 (``anchored = 1``, "wait"), switching offsets once at ``switch_time``. The tether
-schedule of a path is the shortest one the rates allow that keeps L_k ≥ d_UH[k] + slack
-(:func:`tether_schedule`): a longer tether only widens the tether's planar domain.
+schedule of a path is the shortest one the rates allow that keeps L_k ≥ d_UH[k] +
+slack (:func:`tether_schedule`; 0.3 m, or 0.03 m for a ``taut`` maneuver): a longer
+tether only widens the tether's planar domain.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from ttavo_jax.core.vehicles import (
 
 TRACKING_GAIN = 0.5  # 1/s, target-tracking gain of the maneuver controller
 TETHER_SLACK = 0.3  # m, L_k − d_UH[k] that the tether schedule keeps where it can
+TAUT_SLACK = 0.03  # m, the same in the taut stage (docs/avoidability.md, "Search")
 
 
 @jax.tree_util.register_dataclass
@@ -55,12 +57,19 @@ class Maneuver:
         offset_b: (2,) m, target offset from ``switch_time`` on.
         switch_time: () s.
         anchored: () 0 → offsets from the HROV's position; 1 → from the USV's start.
+        taut: () 0 → the tether schedule keeps L_k − d_UH[k] = :data:`TETHER_SLACK`
+            where the rates allow; 1 → :data:`TAUT_SLACK` (:func:`slack_of`).
     """
 
     offset_a: jax.Array
     offset_b: jax.Array
     switch_time: jax.Array
     anchored: jax.Array
+    taut: jax.Array
+
+    def slack_of(self) -> jax.Array:
+        """() m, the slack of the tether schedule (in the precision of the call)."""
+        return jnp.where(self.taut > 0.5, TAUT_SLACK, TETHER_SLACK)
 
 
 @jax.tree_util.register_dataclass
@@ -115,7 +124,7 @@ def fly(
         return usv_step(model, usv, speed, heading, scenario), rec
 
     _, (t, p, v, hp, hv, speed, heading) = jax.lax.scan(step, usv0, jnp.arange(n_steps))
-    length = tether_schedule(safe_norm(hp - p), params, dt)
+    length = tether_schedule(safe_norm(hp - p), params, dt, m.slack_of())
     return Reference(t, p, v, hp, hv, speed, heading, length)
 
 
@@ -192,13 +201,14 @@ def score(
     return jax.vmap(one)(steps)
 
 
-def objective(d_bd: jax.Array, m_tet: jax.Array) -> jax.Array:
+def objective(d_bd: jax.Array, m_tet: jax.Array, slack: jax.Array) -> jax.Array:
     """() m, search score: min(d_bd,min, 40·(m_tet,min − slack/2)); > 0 ⇒ likely safe.
 
-    The tether term caps the score at 6 m once the schedule keeps its slack, so that
-    among schedules that work the one with the wider boundary margin wins.
+    The tether term caps the score at 20·slack (6 m at the default slack) once the
+    schedule keeps its slack, so that among schedules that work the one with the wider
+    boundary margin wins.
     """
-    return jnp.minimum(jnp.min(d_bd), 40.0 * (jnp.min(m_tet) - 0.5 * TETHER_SLACK))
+    return jnp.minimum(jnp.min(d_bd), 40.0 * (jnp.min(m_tet) - 0.5 * slack))
 
 
 def polar_offsets(radii, n_angles: int) -> jax.Array:
@@ -233,7 +243,7 @@ def scores_one(
         ref = fly(params, scenario, m, n_steps, model)
         d_bd, _, _ = score(config, params, scenario, ref, steps, iterations)
         m_tet = ref.L_tet - safe_norm(ref.p_hrov - ref.p_usv)
-        return objective(d_bd, m_tet)
+        return objective(d_bd, m_tet, m.slack_of())
 
     return jax.lax.map(one, maneuvers, batch_size=64)
 

@@ -85,6 +85,7 @@ def maneuver_record(m: Maneuver) -> dict[str, Any]:
         "offset_b_m": [float(v) for v in np.asarray(m.offset_b)],
         "switch_time_s": float(m.switch_time),
         "anchor": "start" if float(m.anchored) > 0.5 else "hrov",
+        "tether_slack_m": round(float(m.slack_of()), 6),
     }
 
 

@@ -228,13 +228,14 @@ def _verify_first_safe(config, params, scenarios, pending, n_steps, model):
 
 def first_stage(
     config, params, scenarios, n_steps: int, model: str,
-    settings: SearchSettings = DEFAULT_SETTINGS,
+    settings: SearchSettings = DEFAULT_SETTINGS, taut: bool = False,
 ) -> tuple[list[_Pending], np.ndarray]:  # fmt: skip
     """Stage 1 for B scenarios: each row's stage-1 candidates to verify, and (B,) bool
-    whether stage 2 must run first (best score below ``settings.accept``)."""
+    whether stage 2 may run (best score below ``settings.accept``; ``taut``: the
+    taut stage's maneuvers, and stage 2 for every row)."""
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
     cands = base_maneuvers(
-        float(n_steps) * dt, np.asarray(scenarios.usv_position).dtype
+        float(n_steps) * dt, np.asarray(scenarios.usv_position).dtype, taut
     )
     s = np.asarray(
         scores_batch(
@@ -249,7 +250,8 @@ def first_stage(
         pending.append(
             _Pending([_take_maneuver(cands, i) for i in top], [1] * len(top))
         )
-        needs_cem[b] = s[b, order[0]] < settings.accept and settings.cem_rounds > 0
+        low = s[b, order[0]] < settings.accept or taut
+        needs_cem[b] = low and settings.cem_rounds > 0
     return pending, needs_cem
 
 
@@ -354,31 +356,12 @@ def _outcomes(params, scenarios, ok, stage, d64, t64, n_steps, model, prove):
     return out
 
 
-def classify_many(
-    config, params, scenarios, n_steps: int, model: str, keys,
-    settings: SearchSettings = DEFAULT_SETTINGS, prove: bool = True,
-) -> list[Outcome]:  # fmt: skip
-    """Classify B scenarios (leading axis) in one pass of each stage.
-
-    Stage 2 runs only for an encounter whose best stage-1 score is below
-    ``settings.accept`` AND whose stage-1 candidates gave no certificate (a
-    certificate from stage 1 is as good as one from stage 2: both are verified in
-    float64), and its other starts only where the first start gave none
-    (:func:`second_stage`). An encounter's class is therefore the one-by-one
-    search's: avoidable wherever one of its candidates is a certificate.
-
-    Args:
-        config, params: static config and ONE parameter point (no batch axis).
-        scenarios: Scenario pytree with a leading axis B (host arrays).
-        n_steps, model: run length and USV model.
-        keys: B PRNG keys of stage 2 (``classify``'s ``key`` per encounter).
-        settings, prove: as for :func:`classify.classify`.
-
-    Returns:
-        B :class:`Outcome` (``seconds``: the batch's wall time shared equally).
-    """
-    start = time.perf_counter()
-    pending, needs = first_stage(config, params, scenarios, n_steps, model, settings)
+def _search(config, params, scenarios, n_steps, model, keys, settings, taut):
+    """Stages 1–3 for B rows (taut maneuvers if ``taut``): ``_check``'s (maneuvers,
+    certified, stage, d64, t64); stage 2 only where stage 1 gave no certificate."""
+    pending, needs = first_stage(
+        config, params, scenarios, n_steps, model, settings, taut
+    )
     top = settings.verify_top
     first = [_Pending(p.cands[:top], p.stages[:top]) for p in pending]
     chosen, ok, stage, d64, t64 = _check(
@@ -394,6 +377,61 @@ def classify_many(
         for n, b in enumerate(rows):
             ok[b], stage[b], d64[b], t64[b] = ok2[n], st2[n], d2[n], t2[n]
             chosen[b] = m2[n]
+    return chosen, ok, stage, d64, t64
+
+
+def taut_stage(config, params, scenarios, found, keys, n_steps, model, settings):
+    """The taut stage for the rows of B without a certificate (``found`` (B,) bool
+    False): stages 1–3 with taut maneuvers, stage 2 for every such row.
+
+    Returns (rows, and per row the maneuver, certified, stage (4: a constant
+    offset, 5: stage 2; 0: none), d64, t64).
+    """
+    rows = list(np.flatnonzero(~np.asarray(found)))
+    if not rows or not settings.taut:
+        return [], [], np.zeros(0, bool), np.zeros(0, int), np.zeros(0), np.zeros(0)
+    sub_keys = [keys[b] for b in rows]
+    chosen, ok, stage, d64, t64 = _search(
+        config, params, _rows(scenarios, rows), n_steps, model, sub_keys, settings,
+        True,
+    )  # fmt: skip
+    return rows, chosen, ok, np.where(ok, stage + 3, 0), d64, t64
+
+
+def classify_many(
+    config, params, scenarios, n_steps: int, model: str, keys,
+    settings: SearchSettings = DEFAULT_SETTINGS, prove: bool = True,
+) -> list[Outcome]:  # fmt: skip
+    """Classify B scenarios (leading axis) in one pass of each stage.
+
+    Stage 2 runs only for an encounter whose best stage-1 score is below
+    ``settings.accept`` AND whose stage-1 candidates gave no certificate (a
+    certificate from stage 1 is as good as one from stage 2: both are verified in
+    float64), and its other starts only where the first start gave none
+    (:func:`second_stage`). An encounter's class is therefore the one-by-one
+    search's, or better: the taut stage (:func:`taut_stage`) runs only for the
+    encounters that stages 1–3 left without a certificate. Where it finds none
+    either, the reference is the one of larger min(d_bd,min, m_tet,min).
+
+    Args:
+        config, params: static config and ONE parameter point (no batch axis).
+        scenarios: Scenario pytree with a leading axis B (host arrays).
+        n_steps, model: run length and USV model.
+        keys: B PRNG keys of stage 2 (``classify``'s ``key`` per encounter).
+        settings, prove: as for :func:`classify.classify`.
+
+    Returns:
+        B :class:`Outcome` (``seconds``: the batch's wall time shared equally).
+    """
+    start = time.perf_counter()
+    chosen, ok, stage, d64, t64 = _search(
+        config, params, scenarios, n_steps, model, keys, settings, False
+    )
+    taut = taut_stage(config, params, scenarios, ok, keys, n_steps, model, settings)
+    for n, b in enumerate(taut[0]):
+        m, ok_n, st, d, t = (x[n] for x in taut[1:])
+        if ok_n or min(d, t) > min(d64[b], t64[b]):
+            chosen[b], ok[b], stage[b], d64[b], t64[b] = m, ok_n, st, d, t
     out = _outcomes(params, scenarios, ok, stage, d64, t64, n_steps, model, prove)
     for o, m in zip(out, chosen, strict=True):
         o.maneuver = m

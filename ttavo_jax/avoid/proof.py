@@ -231,7 +231,8 @@ def _bound_hits(x, y, a, b, threshold) -> jax.Array:
 
 
 def _obstacle_hits(points, need, obstacles, obstacle_xy, threshold, capacity: int):
-    """(P, N) bool hits (sd ≤ threshold proven) of (P, 2) points, and () int32 misses.
+    """(P, N) bool hits (sd ≤ threshold proven) of (P, 2) points with (P, N) m
+    thresholds, and () int32 misses.
 
     With the gauge s = √(x²/a² + y²/b²): inside points (s ≤ 1) are hits at once
     (threshold ≥ 0); so are points whose radial boundary point p/s is close enough
@@ -244,26 +245,62 @@ def _obstacle_hits(points, need, obstacles, obstacle_xy, threshold, capacity: in
     rel = to_body(points[:, None, :] - obstacle_xy, obstacles.heading)  # (P, N, 2)
     x, y = rel[..., 0], rel[..., 1]
     gauge = safe_sqrt((x / a) ** 2 + (y / b) ** 2)
-    inside = obstacles.active & (gauge <= 1.0) & (threshold >= 0)
+    limit = threshold
+    inside = obstacles.active & (gauge <= 1.0) & (limit >= 0)
     outside = obstacles.active & (gauge > 1.0)
     g = jnp.where(outside, gauge, 2.0)
     radial = jnp.hypot(x, y) * (1.0 - 1.0 / g)  # ‖p − p/s‖
     slope = jnp.hypot(x / a**2, y / b**2) / g  # ‖∇s‖
-    hit = inside | (outside & (radial <= threshold))
-    band = outside & ~hit & need[:, None] & ((g - 1.0) <= threshold * slope)
+    hit = inside | (outside & (radial <= limit))
+    band = outside & ~hit & need[:, None] & ((g - 1.0) <= limit * slope)
     n_points = points.shape[0]
     if capacity >= n_points:
-        return hit | (band & _bound_hits(x, y, a, b, threshold)), jnp.int32(0)
+        return hit | (band & _bound_hits(x, y, a, b, limit)), jnp.int32(0)
 
-    def column(band_i, x_i, y_i, a_i, b_i):
+    def column(band_i, x_i, y_i, a_i, b_i, limit_i):
         idx = jnp.nonzero(band_i, size=capacity, fill_value=n_points)[0]
         src = jnp.minimum(idx, n_points - 1)
-        hit = _bound_hits(x_i[src], y_i[src], a_i, b_i, threshold)
+        hit = _bound_hits(x_i[src], y_i[src], a_i, b_i, limit_i[src])
         return jnp.zeros(n_points + 1, bool).at[idx].set(hit)[:n_points]
 
-    hits = jax.vmap(column, in_axes=(1, 1, 1, 0, 0), out_axes=1)(band, x, y, a, b)
+    column = jax.vmap(column, in_axes=(1, 1, 1, 0, 0, 1), out_axes=1)
+    hits = column(band, x, y, a, b, limit)
     misses = jnp.sum(jnp.maximum(jnp.sum(band, axis=0) - capacity, 0))
     return hit | hits, misses.astype(jnp.int32)
+
+
+def radius_floor(params: Params, scenario: Scenario, d_lo, d_hi) -> jax.Array:
+    """(…, N) m, a lower bound on r_tether of each obstacle wherever the USV's
+    horizontal distance to the HROV lies in [d_lo, d_hi] (…) m.
+
+    docs/avoidability.md, "Tether radius from the geometry". r_tether,i = max(r_safe,
+    δ_samp + max over layers of the distance from the USV to the far end, along e₁
+    (toward the HROV), of the spheroid's section), and its layers include the USV's
+    plane z = 0 and the draft z = −D_i. With L_{k−1} ≥ L0 (``core.loop.tether_limits``):
+
+    * at z = 0 the far end lies at s(L, d) = (L² − d² − Δz²)/(2(L − d)) ≥ s(L0, d)
+      while d² + Δz² < L0²; s rises then falls in d, so its minimum over [d_lo, d_hi]
+      is at an end;
+    * at z = −D_i ≥ −Δz the section contains the point of the segment USV–HROV at that
+      depth, d·D_i/Δz from the USV along e₁ (for any L, a taut tether too).
+
+    A USV off z = 0 gets r_safe.
+    """
+    l0, r_safe = params.tether_length_nominal, params.usv_safety_radius
+    dz = jnp.abs(scenario.hrov_position[2] - scenario.usv_position[2])
+    d_lo, d_hi = jnp.asarray(d_lo)[..., None], jnp.asarray(d_hi)[..., None]
+
+    def reach(d):
+        return (l0**2 - d**2 - dz**2) / (2.0 * (l0 - d))
+
+    slack = (d_hi**2 + dz**2 < l0**2) & (scenario.usv_position[2] == 0)
+    surface = jnp.minimum(reach(d_lo), reach(jnp.where(slack, d_hi, 0.0)))
+    surface = jnp.where(slack, surface, 0.0)
+    draft = scenario.obstacles.draft
+    deep = (draft <= dz) & (dz > 0) & (scenario.usv_position[2] == 0)
+    segment = jnp.where(deep, d_lo * draft / jnp.where(deep, dz, 1.0), 0.0)
+    floor = params.sampling_margin + jnp.maximum(surface, segment)
+    return jnp.maximum(r_safe, jnp.where(jnp.isfinite(floor), floor, r_safe))
 
 
 def _safe_cells(params, scenario, tl_m, offset, h, origin, u_max, margin, grid):
@@ -284,7 +321,8 @@ def _safe_cells(params, scenario, tl_m, offset, h, origin, u_max, margin, grid):
     far = jnp.linalg.norm(drift - p0, axis=-1) > u_max * t + r_c + margin  # (R)
     d_xy = jnp.linalg.norm(world - hrov_xy, axis=-1)
     taut = tether_none | (d_xy >= tether_reach + r_c)  # (T)
-    threshold = params.usv_safety_radius - r_c - margin
+    floor = radius_floor(params, scenario, jnp.maximum(d_xy - r_c, 0.0), d_xy + r_c)
+    threshold = (floor - r_c - margin).reshape(grid * grid, -1)
     hit, misses = _obstacle_hits(
         world.reshape(-1, 2),
         ~(far | taut).reshape(-1),
@@ -301,12 +339,12 @@ def _start_fails(params, scenario, tl: _Timeline, margin) -> jax.Array:
     """() bool: p_0 itself violates (T) or (O) at step 0 (exact point, no cell)."""
     p0 = scenario.usv_position[:2]
     obs = scenario.obstacles
-    threshold = params.usv_safety_radius - margin
+    d_xy = jnp.linalg.norm(p0 - tl.hrov_xy[0])
+    threshold = radius_floor(params, scenario, d_xy[None], d_xy[None]) - margin
     hit, _ = _obstacle_hits(
         p0[None], jnp.ones(1, bool), obs, tl.obstacle_xy[0], threshold, 1
     )
     hit = jnp.any(hit)
-    d_xy = jnp.linalg.norm(p0 - tl.hrov_xy[0])
     return hit | tl.tether_none[0] | (d_xy >= tl.tether_reach[0])
 
 

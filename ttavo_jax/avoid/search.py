@@ -44,6 +44,8 @@ class SearchSettings:
             maneuvers.
         verify_top: maneuvers per scenario flown in stage 3.
         accept: m, stage-1 score above which stage 2 is skipped.
+        taut: run the taut stage (stages 1–3 again with taut maneuvers) where
+            stages 1–3 left an encounter without a certificate.
     """
 
     stride: int = 10
@@ -54,31 +56,34 @@ class SearchSettings:
     cem_starts: int = 3
     verify_top: int = 4
     accept: float = 0.5
+    taut: bool = True
 
 
 DEFAULT_SETTINGS = SearchSettings()
 
 
-def base_maneuvers(duration: float, dtype: Any) -> Maneuver:
-    """(C,) stage-1 maneuvers: constant offsets from the HROV, then from the start."""
+def base_maneuvers(duration: float, dtype: Any, taut: bool = False) -> Maneuver:
+    """(C,) stage-1 maneuvers: constant offsets from the HROV, then from the start
+    (``taut``: with the taut stage's tether slack, ``Maneuver.taut``)."""
     offsets = polar_offsets(RADII, ANGLES).astype(dtype)
     n = offsets.shape[0]
     offsets = jnp.concatenate([offsets, offsets])
     anchored = jnp.concatenate([jnp.zeros(n, dtype), jnp.ones(n, dtype)])
     switch = jnp.full(2 * n, 2.0 * duration, dtype)
-    return Maneuver(offsets, offsets, switch, anchored)
+    return Maneuver(offsets, offsets, switch, anchored, jnp.full(2 * n, taut, dtype))
 
 
 def _stack(maneuvers: list[Maneuver]) -> Maneuver:
     return jax.tree.map(lambda *x: jnp.concatenate(x), *maneuvers)
 
 
-def _cem_sample(key, mean, std, m_anchor, duration, population):
+def _cem_sample(key, mean, std, start, duration, population):
     """(P,) two-phase maneuvers around ``mean`` = (a_x, a_y, b_x, b_y, t_s)."""
     z = mean + std * jax.random.normal(key, (population, 5), mean.dtype)
     t_s = jnp.clip(z[:, 4], 0.0, duration)
-    anchored = jnp.full(population, m_anchor, mean.dtype)
-    return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored), z
+    anchored = jnp.full(population, start.anchored, mean.dtype)
+    taut = jnp.full(population, start.taut, mean.dtype)
+    return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored, taut), z
 
 
 def cem(
@@ -96,7 +101,7 @@ def cem(
             jax.random.fold_in(key, r),
             mean,
             std,
-            start.anchored,
+            start,
             duration,
             settings.cem_population,
         )
