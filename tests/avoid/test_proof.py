@@ -20,9 +20,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference import ellipse_signed_distance_fast, obstacle_semi_axes, to_body
+from reference import (
+    disc_radius_literal,
+    ellipse_signed_distance_fast,
+    obstacle_semi_axes,
+    to_body,
+)
 
 from ttavo_jax.avoid import proof as P
+from ttavo_jax.core.envelope import disc_radius
 from ttavo_jax.core.loop import SPEED_TOLERANCE
 from ttavo_jax.core.types import Obstacles, Params, Scenario
 
@@ -44,10 +50,11 @@ def encounter(
     surge_time_constant=2.0,
 ):
     """(Scenario, plain dict) of one encounter; vessels: dicts xy, heading_deg, speed,
-    length, beam (SLOTS slots, the rest inactive far away)."""
+    length, beam, draft (default 2 m) (SLOTS slots, the rest inactive far away)."""
     pos = np.tile([1e6, 1e6, 0.0], (SLOTS, 1))
     vel, heading = np.zeros((SLOTS, 2)), np.zeros(SLOTS)
     length, beam, active = np.ones(SLOTS), np.ones(SLOTS), np.zeros(SLOTS, bool)
+    draft = np.full(SLOTS, 2.0)
     for i, v in enumerate(vessels):
         pos[i, :2] = v["xy"]
         heading[i] = math.radians(v.get("heading_deg", 0.0))
@@ -55,6 +62,7 @@ def encounter(
             [np.cos(heading[i]), np.sin(heading[i])]
         )
         length[i], beam[i], active[i] = v["length"], v["beam"], True
+        draft[i] = v.get("draft", 2.0)
     f = lambda x: jnp.asarray(np.asarray(x, float))  # noqa: E731
     obstacles = Obstacles(
         f(pos),
@@ -62,7 +70,7 @@ def encounter(
         f(heading),
         f(length),
         f(beam),
-        f(np.full(SLOTS, 2.0)),
+        f(draft),
         jnp.asarray(active),
     )
     scenario = Scenario(
@@ -92,23 +100,32 @@ def encounter(
         obs_heading=heading[active],
         obs_length=length[active],
         obs_beam=beam[active],
+        obs_draft=draft[active],
     )
     return scenario, plain
 
 
-def wide(xy, heading_deg, speed, length=60.0, beam=30.0):
-    return dict(xy=xy, heading_deg=heading_deg, speed=speed, length=length, beam=beam)
+def wide(xy, heading_deg, speed, length=60.0, beam=30.0, draft=2.0):
+    return dict(
+        xy=xy, heading_deg=heading_deg, speed=speed, length=length, beam=beam,
+        draft=draft,
+    )  # fmt: skip
+
+
+FLOOR_SIDE = 18.0 / math.sqrt(3.0)  # m: a circular domain of radius 9 m
 
 
 CASES = {
     # 60 m × 30 m at 3 m/s overtaking from 60 m behind: the USV (1.3 m/s) cannot get
-    # out of its domain + r_safe; the tether (L0 = 60 m) is not what binds.
+    # out of its domain + r_tether; the tether (L0 = 100 m, HROV 95 m deep, a 31 m
+    # disk and r_tether ≥ 5.9 m near the HROV) is not what binds.
     "speed": (
-        dict(tether_length_nominal=60.0, tether_length_max=60.0),
+        dict(tether_length_nominal=100.0, tether_length_max=100.0),
         dict(
             vessels=[wide((-60.0, 0.0), 0.0, 3.0)],
             route=((0.0, 0.0), (300.0, 0.0)),
             hrov_speed=1.2,
+            hrov=(0.0, 0.0, -95.0),
         ),
     ),
     # the same vessel crossing over a resting HROV at t ≈ 25 s, before L0 + L̇_rel·t
@@ -129,6 +146,13 @@ CASES = {
         dict(
             vessels=[wide((0.0, -60.0), 90.0, 1.0, 10.0, 40.0)], hrov=(0.0, 0.0, -20.0)
         ),
+    ),
+    # an 18 m vessel drawing 8 m parks over a resting HROV 15 m deep (L = 22.5 m
+    # fixed): with r_tether ≥ r_safe a ring of the tether disk stays clear; the taut
+    # tether's point at the draft, ≥ d_xy·8/15 from the USV, closes it.
+    "floor": (
+        dict(tether_length_max=22.5),
+        dict(vessels=[wide((0.0, -60.0), 90.0, 1.0, FLOOR_SIDE, FLOOR_SIDE, 8.0)]),
     ),
     "free": (
         {},
@@ -169,14 +193,32 @@ def hrov_xy(plain, t):
     return pts[-1]
 
 
-def clearance_ok(points, plain, r_safe, t):
-    """(P,) bool: sd > r_safe to every vessel at t (reference distance)."""
+def radius_floor(points, plain, params, t):
+    """(P, N) m, r_tether's floor: the literal r_disc (tests/reference.py) with
+    L = L0, at the layers z = 0 and z = −D_i only, and the two ends of each section's
+    major axis (θ = 0, π). docs/avoidability.md: r_tether(L_{k−1}) is never smaller
+    (test_radius_floor_is_below_r_tether)."""
+    p = {key: float(v) for key, v in params.to_dict().items()}
+    g = len(points)
+    usv = np.concatenate([points, np.zeros((g, 1))], axis=-1)
+    hrov = np.tile([*hrov_xy(plain, t), plain["hrov"][2]], (g, 1))
+    drafts = np.tile(plain["obs_draft"], (g, 1))
+    l0 = np.full(g, p["tether_length_nominal"])
+    args = (p["sampling_margin"], p["usv_safety_radius"])
+    return disc_radius_literal(usv, hrov, l0, drafts, *args, n_layers=2, n_theta=2)
+
+
+def clearance_ok(points, plain, params, t):
+    """(P,) bool: sd > r_tether's floor to every vessel at t (reference distance)."""
     ok = np.ones(len(points), bool)
+    if len(points) == 0:
+        return ok
+    floor = radius_floor(points, plain, params, t)
     a, b = obstacle_semi_axes(plain["obs_length"], plain["obs_beam"])
     for i in range(len(a)):
         centre = plain["obs_xy"][i] + t * plain["obs_v"][i]
         rel = to_body(points - centre, plain["obs_heading"][i])
-        ok &= ellipse_signed_distance_fast(rel, a[i], b[i]) > r_safe
+        ok &= ellipse_signed_distance_fast(rel, a[i], b[i]) > floor[:, i]
     return ok
 
 
@@ -234,9 +276,7 @@ def check_transition(proof, plain, params, m):
     cand[cand] = reachable_from(
         proof, m, drift[cand], float(params.speed_max) * macro * dt
     )
-    cand[cand] = clearance_ok(
-        world[cand], plain, float(params.usv_safety_radius), k * dt
-    )
+    cand[cand] = clearance_ok(world[cand], plain, params, k * dt)
     n = proof.sets.shape[-1]
     idx = np.round(
         (drift[cand] - proof.origin) / proof.cell_size - proof.offsets[m + 1]
@@ -249,18 +289,17 @@ def check_transition(proof, plain, params, m):
 def check_single_time(proof, plain, params):
     """At the proof's step, every point meeting (R) and (T) violates (O)."""
     k, dt = int(proof.step), plain["dt"]
-    r_safe = float(params.usv_safety_radius)
     if k == 0:
         p0 = plain["usv"][None, :2]
         ok = reach_tether_ok(p0, plain, params, 0) & clearance_ok(
-            p0, plain, r_safe, 0.0
+            p0, plain, params, 0.0
         )
         assert not ok[0]
         return
     world = fine_points(proof, k // proof.macro_steps) + k * dt * plain["current"]
     cand = reach_tether_ok(world, plain, params, k)
     assert cand.any()
-    assert not np.any(clearance_ok(world[cand], plain, r_safe, k * dt))
+    assert not np.any(clearance_ok(world[cand], plain, params, k * dt))
 
 
 def check_proof(proof, plain, params):
@@ -281,7 +320,7 @@ def check_proof(proof, plain, params):
 
 # ------------------------------------------------------------------------- tests
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["speed", "release", "reach", "sweep"])
+@pytest.mark.parametrize("name", ["speed", "release", "reach", "sweep", "floor"])
 def test_unavoidable_encounters_are_proven_and_reverified(cases, name):
     params, _, plain, proof = cases[name]
     checked = check_proof(proof, plain, params)
@@ -295,11 +334,12 @@ def test_causes(cases):
     """Each proof fails without its cause: more speed, instant release, more tether."""
     _, speed_sc, speed_plain, _ = cases["speed"]
     fast = Params.create(
-        tether_length_nominal=60.0, tether_length_max=60.0, speed_max=5.0
+        tether_length_nominal=100.0, tether_length_max=100.0, speed_max=5.0
     )
     assert not prove(fast, speed_sc).proven
-    long = Params.create(tether_length_nominal=100.0, tether_length_max=100.0)
-    check_proof(prove(long, speed_sc), speed_plain, long)  # not the tether
+    # More tether does not help: a slacker tether's own radius reaches the vessel.
+    long = Params.create(tether_length_nominal=110.0, tether_length_max=110.0)
+    check_proof(prove(long, speed_sc), speed_plain, long)
     _, release_sc, plain, proof = cases["release"]
     assert not prove(Params.create(release_rate=10.0), release_sc).proven
     faster = Params.create(speed_max=3.0)  # the speed limit is not what binds
@@ -309,6 +349,60 @@ def test_causes(cases):
     assert not prove(Params.create(), reach_sc).proven
     _, sweep_sc, _, _ = cases["sweep"]
     assert not prove(Params.create(tether_length_nominal=30.0), sweep_sc).proven
+
+
+def test_floor_is_what_proves_the_parked_vessel(cases):
+    """The same vessel drawing 2 m: the floor at the draft is below r_safe near the
+    disk's edge, and nothing is proven (with r_tether ≥ r_safe alone the draft would
+    not matter)."""
+    params, _, _, proof = cases["floor"]
+    assert bool(proof.proven)
+    vessel = wide((0.0, -60.0), 90.0, 1.0, FLOOR_SIDE, FLOOR_SIDE, 2.0)
+    shallow, _ = encounter(vessels=[vessel])
+    assert not bool(prove(params, shallow).proven)
+
+
+def test_radius_floor_is_below_r_tether(rng):
+    """P.radius_floor ≤ the brute force's floor (literal r_disc at L0, layers 0 and
+    −D, θ = 0, π) ≤ r_tether of any L ≥ L0, in both envelope modes and for an odd
+    N_θ; the states include taut (L < d) and slack tethers and drafts below the HROV."""
+    g, n = 400, 2
+    params = Params.create(jnp.float64)
+    l0 = float(params.tether_length_nominal)
+    depth = rng.uniform(3.0, 30.0, g)
+    d_xy = rng.uniform(0.0, 60.0, g) * rng.choice([0.3, 1.0], g)
+    angle = rng.uniform(-np.pi, np.pi, g)
+    usv = np.zeros((g, 3))
+    usv[:, :2] = rng.uniform(-50.0, 50.0, (g, 2))
+    hrov = usv + np.stack([d_xy * np.cos(angle), d_xy * np.sin(angle), -depth], -1)
+    length = l0 + rng.uniform(0.0, 40.0, g) * rng.choice([0.0, 0.02, 1.0], g)
+    drafts = rng.uniform(0.3, 12.0, (g, n))
+    brute = disc_radius_literal(
+        usv, hrov, np.full(g, l0), drafts, float(params.sampling_margin),
+        float(params.usv_safety_radius), n_layers=2, n_theta=2,
+    )  # fmt: skip
+    for i in range(g):
+        scenario, _ = encounter(hrov=tuple(hrov[i]), usv=tuple(usv[i]))
+        scenario = dataclasses.replace(
+            scenario,
+            obstacles=dataclasses.replace(scenario.obstacles, draft=drafts[i]),
+        )
+        with jax.enable_x64(True):
+            floor = np.asarray(P.radius_floor(params, scenario, d_xy[i], d_xy[i]))
+        assert np.all(floor <= brute[i] + 1e-6), (i, floor, brute[i])
+        for mode, n_theta, layers in (("sampled", 360, 10), ("exact", 360, 2),
+                                      ("sampled", 7, 3)):  # fmt: skip
+            with jax.enable_x64(True):
+                r = np.asarray(
+                    disc_radius(
+                        usv[i], hrov[i], length[i], drafts[i],
+                        params.sampling_margin, params.usv_safety_radius,
+                        n_layers=layers, n_theta=n_theta, mode=mode,
+                    )
+                )  # fmt: skip
+            assert np.all(floor <= r + 1e-6), (i, mode, floor, r)
+            if n_theta % 2 == 0:
+                assert np.all(brute[i] <= r + 1e-6), (i, mode, brute[i], r)
 
 
 def test_avoidable_encounter_is_undecided(cases):
@@ -421,17 +515,20 @@ def test_obstacle_hits_are_proven_and_tight(rng):
     xy = jnp.asarray(rng.normal(0, 20, (2, 2)))
     points = rng.uniform(-140, 140, (n, 2))
     for threshold, capacity in ((4.3, n), (4.3, n // 4), (0.5, n), (-1.0, n)):
+        # per (point, obstacle) thresholds: the second obstacle's 1.5 m larger
+        limit = threshold + np.array([0.0, 1.5]) + np.zeros((n, 1))
         hits, misses = jax.jit(P._obstacle_hits, static_argnums=5)(
-            jnp.asarray(points), jnp.ones(n, bool), obstacles, xy, threshold, capacity
-        )
+            jnp.asarray(points), jnp.ones(n, bool), obstacles, xy, jnp.asarray(limit),
+            capacity,
+        )  # fmt: skip
         hits = np.asarray(hits)
         a, b = obstacle_semi_axes(length, beam)
         for i in range(2):
             rel = to_body(points - np.asarray(xy[i]), float(obstacles.heading[i]))
             sd = ellipse_signed_distance_fast(rel, a[i], b[i])
-            assert np.all(sd[hits[:, i]] <= threshold + 1e-9)
-            if capacity == n and threshold >= 0:
-                assert np.all(hits[sd < threshold - 1e-3, i])
+            assert np.all(sd[hits[:, i]] <= limit[0, i] + 1e-9)
+            if capacity == n and limit[0, i] >= 0:
+                assert np.all(hits[sd < limit[0, i] - 1e-3, i])
         if capacity == n:
             assert int(misses) == 0
 
@@ -488,6 +585,7 @@ def plain_of(scenario):
         obs_heading=np.asarray(obs.heading)[active],
         obs_length=np.asarray(obs.length)[active],
         obs_beam=np.asarray(obs.beam)[active],
+        obs_draft=np.asarray(obs.draft)[active],
     )
 
 
