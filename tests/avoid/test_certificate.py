@@ -89,7 +89,8 @@ def test_trivially_avoidable_with_current():
 
 
 def _offset_zero_unsafe(sim):
-    zero = Maneuver(np.zeros(2), np.zeros(2), np.asarray(1e9), np.asarray(0.0))
+    never, no = np.asarray(1e9), np.asarray(0.0)
+    zero = Maneuver(np.zeros(2), np.zeros(2), never, no, no, np.zeros(2), never)
     _, d_bd, m_tet = certify(
         sim.config, sim.params, sim.scenario, zero, sim.n_steps, sim.model
     )

@@ -17,7 +17,8 @@ obstacles' and the HROV's future is known (no observation noise).
 
 The search space is a family of feedback maneuvers (:class:`Maneuver`): track a target
 point that is an offset from the HROV (``anchored = 0``) or from the USV's start
-(``anchored = 1``, "wait"), switching offsets once at ``switch_time``. The tether
+(``anchored = 1``, "wait"), switching offsets once at ``switch_time`` (and, in the
+taut stage's three-phase search, once more at ``switch_b``). The tether
 schedule of a path is the shortest one the rates allow that keeps L_k ≥ d_UH[k] +
 slack (:func:`tether_schedule`; 0.3 m, or 0.03 m for a ``taut`` maneuver): a longer
 tether only widens the tether's planar domain.
@@ -54,8 +55,11 @@ class Maneuver:
 
     Attributes:
         offset_a: (2,) m, target offset before ``switch_time``.
-        offset_b: (2,) m, target offset from ``switch_time`` on.
+        offset_b: (2,) m, target offset from ``switch_time`` on (until ``switch_b``).
         switch_time: () s.
+        offset_c: (2,) m, target offset from ``switch_b`` on (three-phase maneuvers
+            of the taut stage; the others never reach ``switch_b``).
+        switch_b: () s.
         anchored: () 0 → offsets from the HROV's position; 1 → from the USV's start.
         taut: () 0 → the tether schedule keeps L_k − d_UH[k] = :data:`TETHER_SLACK`
             where the rates allow; 1 → :data:`TAUT_SLACK` (:func:`slack_of`).
@@ -66,6 +70,8 @@ class Maneuver:
     switch_time: jax.Array
     anchored: jax.Array
     taut: jax.Array
+    offset_c: jax.Array
+    switch_b: jax.Array
 
     def slack_of(self) -> jax.Array:
         """() m, the slack of the tether schedule (in the precision of the call)."""
@@ -93,7 +99,8 @@ class Reference:
 def _command(scenario: Scenario, params: Params, m: Maneuver, usv, t):
     """Speed (≤ speed_max) and heading that steer toward the maneuver's target at t."""
     hrov_p, hrov_v, _ = hrov_at(scenario, t)
-    offset = jnp.where(t < m.switch_time, m.offset_a, m.offset_b)
+    later = jnp.where(t < m.switch_b, m.offset_b, m.offset_c)
+    offset = jnp.where(t < m.switch_time, m.offset_a, later)
     base = jnp.where(m.anchored > 0.5, scenario.usv_position[:2], hrov_p[:2])
     feed = jnp.where(m.anchored > 0.5, 0.0, 1.0) * hrov_v
     desired = feed + TRACKING_GAIN * (base + offset - usv.position[:2])

@@ -84,6 +84,8 @@ def maneuver_record(m: Maneuver) -> dict[str, Any]:
         "offset_a_m": [float(v) for v in np.asarray(m.offset_a)],
         "offset_b_m": [float(v) for v in np.asarray(m.offset_b)],
         "switch_time_s": float(m.switch_time),
+        "offset_c_m": [float(v) for v in np.asarray(m.offset_c)],
+        "switch_b_s": float(m.switch_b),
         "anchor": "start" if float(m.anchored) > 0.5 else "hrov",
         "tether_slack_m": round(float(m.slack_of()), 6),
     }

@@ -40,6 +40,7 @@ from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings, base_maneuv
 
 CEM_BATCH = 12  # (encounter, start) pairs per stage-2 kernel call (4 encounters)
 CHECK_BATCH = 8  # maneuvers per stage-3 / float64 kernel call (rows run in a loop)
+THREE_PHASE_RUNS = 2  # three-phase runs per encounter in the taut stage
 
 
 @dataclasses.dataclass
@@ -85,19 +86,23 @@ def scores_batch(
 
 
 @functools.partial(
-    jax.jit, static_argnames=("config", "n_steps", "model", "settings", "duration")
+    jax.jit,
+    static_argnames=("config", "n_steps", "model", "settings", "duration", "phases"),
 )
 def cem_batch(
-    config, params, scenarios, starts, keys, n_steps, model, settings, duration
-):
-    """Stage 2 for B (scenario, start maneuver, key) rows, one after the other in one
-    kernel call: (best maneuvers, scores)."""
+    config, params, scenarios, starts, keys, n_steps, model, settings, duration,
+    phases=2,
+):  # fmt: skip
+    """Stage 2 (``phases`` 3: the taut stage's three-phase search) for B (scenario,
+    start maneuver, key) rows, one after the other in one kernel call: (best
+    maneuvers, scores)."""
 
     def one(args):
         scenario, start, key = args
         return cem(
-            config, params, scenario, start, key, n_steps, model, settings, duration
-        )
+            config, params, scenario, start, key, n_steps, model, settings, duration,
+            phases,
+        )  # fmt: skip
 
     # A loop, not a vmap: the one-by-one search's bits (a vmapped run differs in
     # the last float32 bits after a few rounds).
@@ -256,10 +261,11 @@ def first_stage(
 
 
 def _cem_runs(
-    config, params, scenarios, pending, keys, pairs, n_steps, model, settings
-):
-    """Stage 2 of the (row, start) ``pairs``, :data:`CEM_BATCH` per kernel call:
-    (row, start) → (best maneuver, its score)."""
+    config, params, scenarios, pending, keys, pairs, n_steps, model, settings,
+    phases=2,
+):  # fmt: skip
+    """Stage 2 (``phases`` 3: three-phase) of the (row, start) ``pairs``,
+    :data:`CEM_BATCH` per kernel call: (row, start) → (best maneuver, its score)."""
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
     duration = float(n_steps) * dt
     results: dict[tuple[int, int], tuple[Any, float]] = {}
@@ -271,7 +277,7 @@ def _cem_runs(
         ks = jnp.stack([jax.random.fold_in(keys[b], j) for b, j in padded])
         best, score = cem_batch(
             config, params, _rows(scenarios, rows), starts, ks, n_steps, model,
-            settings, duration,
+            settings, duration, phases,
         )  # fmt: skip
         score = np.asarray(score)
         for n, pair in enumerate(batch):
@@ -380,22 +386,52 @@ def _search(config, params, scenarios, n_steps, model, keys, settings, taut):
     return chosen, ok, stage, d64, t64
 
 
+def _three_phase(config, params, scenarios, starts, keys, n_steps, model, settings):
+    """The taut stage's three-phase search for B rows, from each row's best taut
+    maneuver ``starts`` (B host maneuvers), :data:`THREE_PHASE_RUNS` runs per row:
+    ``_check``'s (maneuvers, certified, stage, d64, t64), stage 6 where certified."""
+    n = len(starts)
+    pending = [_Pending([m] * THREE_PHASE_RUNS, [6] * THREE_PHASE_RUNS) for m in starts]
+    pairs = [(b, j) for b in range(n) for j in range(THREE_PHASE_RUNS)]
+    runs = _cem_runs(
+        config, params, scenarios, pending, keys, pairs, n_steps, model, settings, 3
+    )
+    best = []
+    for b in range(n):
+        order = sorted(range(THREE_PHASE_RUNS), key=lambda j, b=b: -runs[(b, j)][1])
+        best.append(_Pending([runs[(b, j)][0] for j in order], [6] * len(order)))
+    return _check(config, params, scenarios, best, n_steps, model)
+
+
 def taut_stage(config, params, scenarios, found, keys, n_steps, model, settings):
     """The taut stage for the rows of B without a certificate (``found`` (B,) bool
-    False): stages 1–3 with taut maneuvers, stage 2 for every such row.
+    False): stages 1–3 with taut maneuvers, stage 2 for every such row; then, for
+    the rows still without one, the three-phase search from the best taut maneuver.
 
     Returns (rows, and per row the maneuver, certified, stage (4: a constant
-    offset, 5: stage 2; 0: none), d64, t64).
+    offset, 5: stage 2, 6: three-phase; 0: none), d64, t64).
     """
     rows = list(np.flatnonzero(~np.asarray(found)))
     if not rows or not settings.taut:
         return [], [], np.zeros(0, bool), np.zeros(0, int), np.zeros(0), np.zeros(0)
-    sub_keys = [keys[b] for b in rows]
+    sub, sub_keys = _rows(scenarios, rows), [keys[b] for b in rows]
     chosen, ok, stage, d64, t64 = _search(
-        config, params, _rows(scenarios, rows), n_steps, model, sub_keys, settings,
-        True,
-    )  # fmt: skip
-    return rows, chosen, ok, np.where(ok, stage + 3, 0), d64, t64
+        config, params, sub, n_steps, model, sub_keys, settings, True
+    )
+    stage = np.where(ok, stage + 3, 0)
+    rest = list(np.flatnonzero(~ok))
+    if rest and settings.cem_rounds > 0:
+        out = _three_phase(
+            config, params, _rows(sub, rest), [chosen[b] for b in rest],
+            [jax.random.fold_in(sub_keys[b], 3) for b in rest], n_steps, model,
+            settings,
+        )  # fmt: skip
+        for n, b in enumerate(rest):
+            m, ok_n, _, d, t = (x[n] for x in out)
+            if ok_n or min(d, t) > min(d64[b], t64[b]):
+                chosen[b], ok[b], d64[b], t64[b] = m, ok_n, d, t
+                stage[b] = 6 if ok_n else 0
+    return rows, chosen, ok, stage, d64, t64
 
 
 def classify_many(

@@ -70,7 +70,8 @@ def base_maneuvers(duration: float, dtype: Any, taut: bool = False) -> Maneuver:
     offsets = jnp.concatenate([offsets, offsets])
     anchored = jnp.concatenate([jnp.zeros(n, dtype), jnp.ones(n, dtype)])
     switch = jnp.full(2 * n, 2.0 * duration, dtype)
-    return Maneuver(offsets, offsets, switch, anchored, jnp.full(2 * n, taut, dtype))
+    flag = jnp.full(2 * n, taut, dtype)
+    return Maneuver(offsets, offsets, switch, anchored, flag, offsets, switch)
 
 
 def _stack(maneuvers: list[Maneuver]) -> Maneuver:
@@ -78,23 +79,42 @@ def _stack(maneuvers: list[Maneuver]) -> Maneuver:
 
 
 def _cem_sample(key, mean, std, start, duration, population):
-    """(P,) two-phase maneuvers around ``mean`` = (a_x, a_y, b_x, b_y, t_s)."""
-    z = mean + std * jax.random.normal(key, (population, 5), mean.dtype)
-    t_s = jnp.clip(z[:, 4], 0.0, duration)
+    """(P,) maneuvers around ``mean``: two-phase (a_x, a_y, b_x, b_y, t_s), or
+    three-phase (a, b, c, t_s, t_b) if ``mean`` has 8 entries."""
+    z = mean + std * jax.random.normal(key, (population, mean.shape[0]), mean.dtype)
     anchored = jnp.full(population, start.anchored, mean.dtype)
     taut = jnp.full(population, start.taut, mean.dtype)
-    return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored, taut), z
+    if mean.shape[0] == 5:
+        t_s = jnp.clip(z[:, 4], 0.0, duration)
+        never = jnp.full(population, 2.0 * duration, mean.dtype)
+        return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored, taut, z[:, 2:4], never), z
+    t_s, t_b = (jnp.clip(z[:, i], 0.0, duration) for i in (6, 7))
+    return Maneuver(z[:, 0:2], z[:, 2:4], t_s, anchored, taut, z[:, 4:6], t_b), z
+
+
+def _cem_mean(start: Maneuver, duration, phases: int):
+    """Initial mean and spread of stage 2 (``phases`` 2) or of the taut stage's
+    three-phase search (from a two-phase ``start``: c = b, t_b halfway to the end)."""
+    dtype = start.offset_a.dtype
+    if phases == 2:
+        mean = [start.offset_a, start.offset_b, jnp.asarray([0.5 * duration], dtype)]
+        std = [15.0] * 4 + [0.25 * duration]
+    else:
+        t_s = jnp.minimum(start.switch_time, duration)
+        times = jnp.stack([t_s, 0.5 * (t_s + duration)]).astype(dtype)
+        mean = [start.offset_a, start.offset_b, start.offset_b, times]
+        std = [15.0] * 6 + [0.25 * duration] * 2
+    return jnp.concatenate(mean), jnp.asarray(std, dtype)
 
 
 def cem(
-    config, params, scenario, start: Maneuver, key, n_steps, model, settings, duration
-):
-    """Stage 2 for one scenario: (best maneuver, its score) after ``cem_rounds``."""
+    config, params, scenario, start: Maneuver, key, n_steps, model, settings, duration,
+    phases: int = 2,
+):  # fmt: skip
+    """Stage 2 for one scenario: (best maneuver, its score) after ``cem_rounds``
+    (``phases`` 3: the taut stage's three-phase search)."""
     dtype = start.offset_a.dtype
-    mean = jnp.concatenate(
-        [start.offset_a, start.offset_b, jnp.asarray([0.5 * duration], dtype)]
-    )
-    std = jnp.asarray([15.0, 15.0, 15.0, 15.0, 0.25 * duration], dtype)
+    mean, std = _cem_mean(start, duration, phases)
     best, best_score = start, jnp.asarray(-jnp.inf, dtype)
     for r in range(settings.cem_rounds):
         cands, z = _cem_sample(
