@@ -1,8 +1,9 @@
 """Certificates of avoidability (ttavo_jax.avoid), re-verified independently.
 
 Hand-built encounters: trivially avoidable (with a current), avoidable only by stepping
-aside, avoidable only with tether release, and the same with a first-order USV. Every
-certificate is checked by ``certificate_check`` (float64 NumPy, no ttavo_jax code).
+aside, avoidable only with tether release, the same with a first-order USV, and one
+that only the taut stage certifies. Every certificate is checked by
+``certificate_check`` (float64 NumPy, no ttavo_jax code).
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import pytest
 from certificate_check import check_certificate
 
 from ttavo_jax.avoid.certificate import Maneuver
-from ttavo_jax.avoid.classify import AVOIDABLE, certify
+from ttavo_jax.avoid.certificate import TAUT_SLACK, TETHER_SLACK
+from ttavo_jax.avoid.classify import AVOIDABLE, classify, certify
+from ttavo_jax.avoid.search import SearchSettings
 from ttavo_jax.config.scenario import parse_scenario
 from ttavo_jax.studies.avoid.encounter import avoid_spec, reference_arrays
 
@@ -116,3 +119,40 @@ def test_avoidable_only_with_release():
 @pytest.mark.slow
 def test_first_order_certificate_obeys_the_lags():
     verified(encounter(model="first-order"))
+
+
+def test_taut_stage_certifies_what_the_slack_tether_cannot():
+    """A 28 m beam: with the 0.3 m tether slack no maneuver is safe (r_tether too
+    large while the vessel passes); the taut stage's 0.03 m slack is."""
+    doc = encounter(beam=28.0)
+    spec = parse_scenario(copy.deepcopy(doc), "test.toml")
+    sim, _ = avoid_spec(spec, prove=False)
+    slack = classify(
+        sim.config, sim.params, sim.scenario, sim.n_steps, sim.model, prove=False,
+        settings=SearchSettings(taut=False),
+    )  # fmt: skip
+    assert slack.cls != AVOIDABLE
+    arrays, _ = verified(doc)
+    _, _, result = classify_doc(doc)
+    assert result.proof["search_stage"] >= 4
+    assert result.proof["maneuver"]["tether_slack_m"] == TAUT_SLACK
+    assert result.m_tet_min < TETHER_SLACK / 2
+
+
+def test_three_phase_maneuver_tracks_its_third_offset():
+    """offset_a until switch_time, offset_b until switch_b, then offset_c (a resting
+    HROV); a taut maneuver pays out the tether to d_UH + TAUT_SLACK."""
+    doc = encounter()
+    doc["hrov"]["speed"] = 0.0
+    sim, _ = avoid_spec(parse_scenario(doc, "test.toml"), prove=False)
+    m = Maneuver(
+        np.array([0.0, 6.0]), np.array([0.0, -6.0]), np.asarray(12.0),
+        np.asarray(0.0), np.asarray(1.0), np.array([0.0, 25.0]), np.asarray(30.0),
+    )  # fmt: skip
+    ref, _, _ = certify(sim.config, sim.params, sim.scenario, m, sim.n_steps, sim.model)
+    lateral = ref["p_usv"][:, 1] - ref["p_hrov"][:, 1]
+    for when, want in ((11.5, 6.0), (29.5, -6.0), (59.9, 25.0)):
+        k = int(np.argmin(np.abs(ref["t"] - when)))
+        assert abs(lateral[k] - want) < 0.5, (when, lateral[k])
+    slack = ref["L_tet"] - np.linalg.norm(ref["p_hrov"] - ref["p_usv"], axis=-1)
+    assert slack.min() > 0 and slack[-1] == pytest.approx(TAUT_SLACK, abs=1e-6)

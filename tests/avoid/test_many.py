@@ -1,5 +1,6 @@
 """The batched classification (avoid.many) decides as the one-by-one search
-(``search.search_one``) did, except that a stage-1 certificate spares stage 2; its
+(``search.search_one``) did, except that a stage-1 certificate spares stage 2 and the
+taut stage may certify what it could not; its
 float64 margins are ``classify.certify``'s bits (``classify`` is a batch of one)."""
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ def test_batched_classes_and_margins_match_the_search_one_by_one():
         )
         _, d, t = certify(config, params, take(scen, i), m, N_STEPS, model)
         old = AVOIDABLE if found and d > 0 and t > 0 else UNDECIDED
-        assert got.cls == old, i
+        # the taut stage (stages 4-6) runs only where stages 1-3 found nothing
+        assert got.cls == old or (old == UNDECIDED and got.stage >= 4), i
         stages.add(got.stage)
         if stage == 1:
             # The same maneuver: the same float64 margins, to the bit.
