@@ -40,7 +40,7 @@ from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings, base_maneuv
 
 CEM_BATCH = 12  # (encounter, start) pairs per stage-2 kernel call (4 encounters)
 CHECK_BATCH = 8  # maneuvers per stage-3 / float64 kernel call (rows run in a loop)
-THREE_PHASE_RUNS = 2  # three-phase runs per encounter in the taut stage
+THREE_PHASE_RUNS = 6  # three-phase runs per encounter in the taut stage
 
 
 @dataclasses.dataclass
