@@ -21,7 +21,10 @@ Per batch (:func:`classify_many`):
    is low: stage 2 from the best stage-1 maneuver, in batches of :data:`CEM_BATCH`
    (encounter, start) pairs, and its stage 3; then the other starts and the
    one-by-one search's stage 3 for the rows still without one;
-3. the proof, one encounter at a time, for the rows without a certificate.
+3. :func:`taut_stage`, for the rows still without a certificate: the same with a
+   0.03 m tether slack (stage 2 for every such row), then a three-phase stage 2
+   (:func:`_three_phase`) from the best taut maneuver;
+4. the proof, one encounter at a time, for the rows without a certificate.
 """
 
 from __future__ import annotations
@@ -499,12 +502,15 @@ def compile_jobs(
         args = (config, params, sub, cands, n_steps, model)
         scores_batch.lower(*args, settings.stride, settings.iterations).compile()
 
-    def stage2():
-        keys = jnp.stack(
-            [jax.random.fold_in(jax.random.key(0), j) for j in range(CEM_BATCH)]
-        )
-        args = (config, params, pairs, starts, keys, n_steps, model)
-        cem_batch.lower(*args, settings, duration).compile()
+    def cem_job(phases):
+        def job():
+            keys = jnp.stack(
+                [jax.random.fold_in(jax.random.key(0), j) for j in range(CEM_BATCH)]
+            )
+            args = (config, params, pairs, starts, keys, n_steps, model)
+            cem_batch.lower(*args, settings, duration, phases).compile()
+
+        return job
 
     def stage3():
         margins_batch.lower(config, params, check, ms, n_steps, model).compile()
@@ -523,4 +529,5 @@ def compile_jobs(
             static.update(macro=proof.MACRO_STEPS, margin=float(proof.MARGIN_M))
             proof._prove_jit.lower(*args, **static).compile()
 
-    return [stage1, stage3, float64, stage2, prove]
+    jobs = [stage1, stage3, float64, cem_job(2), prove]
+    return jobs + ([cem_job(3)] if settings.taut else [])
