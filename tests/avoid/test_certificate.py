@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 from certificate_check import check_certificate
 
-from ttavo_jax.avoid.certificate import Maneuver
-from ttavo_jax.avoid.certificate import TAUT_SLACK, TETHER_SLACK
-from ttavo_jax.avoid.classify import AVOIDABLE, classify, certify
+from ttavo_jax.avoid.certificate import TAUT_SLACK, TETHER_SLACK, Maneuver
+from ttavo_jax.avoid.classify import AVOIDABLE, certify, classify
 from ttavo_jax.avoid.search import SearchSettings
 from ttavo_jax.config.scenario import parse_scenario
 from ttavo_jax.studies.avoid.encounter import avoid_spec, reference_arrays

@@ -120,8 +120,8 @@ def _assign(tree, rows, new):
 
 def compile_jobs(sweep: Any, scenarios: Any) -> list:
     """Callables that compile ahead what :func:`sweep_avoidability` will run, one
-    kernel each, for every physical setting (``avoid.many.compile_jobs``)."""
-    from ttavo_jax.avoid.many import compile_jobs as kernel_jobs
+    kernel each, for every physical setting (``avoid.precompile.compile_jobs``)."""
+    from ttavo_jax.avoid.precompile import compile_jobs as kernel_jobs
     from ttavo_jax.studies.avoid.batch import BLOCK
 
     jobs = []

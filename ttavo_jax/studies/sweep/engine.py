@@ -442,7 +442,7 @@ def _write_with_avoidability(result: SweepResult, out: Path, progress: bool) -> 
 
 
 def _avoid_compilations(sweep: Sweep, scen: Any) -> list:
-    """The classification's compilations (``avoid.many.compile_jobs``), to run on
+    """The classification's compilations (``avoid.precompile.compile_jobs``), to run on
     the compile thread while the last chunks run; none without avoidability."""
     if not sweep.avoidability:
         return []
