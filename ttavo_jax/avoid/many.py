@@ -21,7 +21,10 @@ Per batch (:func:`classify_many`):
    is low: stage 2 from the best stage-1 maneuver, in batches of :data:`CEM_BATCH`
    (encounter, start) pairs, and its stage 3; then the other starts and the
    one-by-one search's stage 3 for the rows still without one;
-3. the proof, one encounter at a time, for the rows without a certificate.
+3. :func:`taut_stage`, for the rows still without a certificate: the same with a
+   0.03 m tether slack (stage 2 for every such row), then a three-phase stage 2
+   (:func:`_three_phase`) from the best taut maneuver;
+4. the proof, one encounter at a time, for the rows without a certificate.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings, base_maneuv
 
 CEM_BATCH = 12  # (encounter, start) pairs per stage-2 kernel call (4 encounters)
 CHECK_BATCH = 8  # maneuvers per stage-3 / float64 kernel call (rows run in a loop)
+THREE_PHASE_RUNS = 6  # three-phase runs per encounter in the taut stage
 
 
 @dataclasses.dataclass
@@ -85,19 +89,23 @@ def scores_batch(
 
 
 @functools.partial(
-    jax.jit, static_argnames=("config", "n_steps", "model", "settings", "duration")
+    jax.jit,
+    static_argnames=("config", "n_steps", "model", "settings", "duration", "phases"),
 )
 def cem_batch(
-    config, params, scenarios, starts, keys, n_steps, model, settings, duration
-):
-    """Stage 2 for B (scenario, start maneuver, key) rows, one after the other in one
-    kernel call: (best maneuvers, scores)."""
+    config, params, scenarios, starts, keys, n_steps, model, settings, duration,
+    phases=2,
+):  # fmt: skip
+    """Stage 2 (``phases`` 3: the taut stage's three-phase search) for B (scenario,
+    start maneuver, key) rows, one after the other in one kernel call: (best
+    maneuvers, scores)."""
 
     def one(args):
         scenario, start, key = args
         return cem(
-            config, params, scenario, start, key, n_steps, model, settings, duration
-        )
+            config, params, scenario, start, key, n_steps, model, settings, duration,
+            phases,
+        )  # fmt: skip
 
     # A loop, not a vmap: the one-by-one search's bits (a vmapped run differs in
     # the last float32 bits after a few rounds).
@@ -228,13 +236,14 @@ def _verify_first_safe(config, params, scenarios, pending, n_steps, model):
 
 def first_stage(
     config, params, scenarios, n_steps: int, model: str,
-    settings: SearchSettings = DEFAULT_SETTINGS,
+    settings: SearchSettings = DEFAULT_SETTINGS, taut: bool = False,
 ) -> tuple[list[_Pending], np.ndarray]:  # fmt: skip
     """Stage 1 for B scenarios: each row's stage-1 candidates to verify, and (B,) bool
-    whether stage 2 must run first (best score below ``settings.accept``)."""
+    whether stage 2 may run (best score below ``settings.accept``; ``taut``: the
+    taut stage's maneuvers, and stage 2 for every row)."""
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
     cands = base_maneuvers(
-        float(n_steps) * dt, np.asarray(scenarios.usv_position).dtype
+        float(n_steps) * dt, np.asarray(scenarios.usv_position).dtype, taut
     )
     s = np.asarray(
         scores_batch(
@@ -249,15 +258,17 @@ def first_stage(
         pending.append(
             _Pending([_take_maneuver(cands, i) for i in top], [1] * len(top))
         )
-        needs_cem[b] = s[b, order[0]] < settings.accept and settings.cem_rounds > 0
+        low = s[b, order[0]] < settings.accept or taut
+        needs_cem[b] = low and settings.cem_rounds > 0
     return pending, needs_cem
 
 
 def _cem_runs(
-    config, params, scenarios, pending, keys, pairs, n_steps, model, settings
-):
-    """Stage 2 of the (row, start) ``pairs``, :data:`CEM_BATCH` per kernel call:
-    (row, start) → (best maneuver, its score)."""
+    config, params, scenarios, pending, keys, pairs, n_steps, model, settings,
+    phases=2,
+):  # fmt: skip
+    """Stage 2 (``phases`` 3: three-phase) of the (row, start) ``pairs``,
+    :data:`CEM_BATCH` per kernel call: (row, start) → (best maneuver, its score)."""
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
     duration = float(n_steps) * dt
     results: dict[tuple[int, int], tuple[Any, float]] = {}
@@ -269,7 +280,7 @@ def _cem_runs(
         ks = jnp.stack([jax.random.fold_in(keys[b], j) for b, j in padded])
         best, score = cem_batch(
             config, params, _rows(scenarios, rows), starts, ks, n_steps, model,
-            settings, duration,
+            settings, duration, phases,
         )  # fmt: skip
         score = np.asarray(score)
         for n, pair in enumerate(batch):
@@ -354,31 +365,12 @@ def _outcomes(params, scenarios, ok, stage, d64, t64, n_steps, model, prove):
     return out
 
 
-def classify_many(
-    config, params, scenarios, n_steps: int, model: str, keys,
-    settings: SearchSettings = DEFAULT_SETTINGS, prove: bool = True,
-) -> list[Outcome]:  # fmt: skip
-    """Classify B scenarios (leading axis) in one pass of each stage.
-
-    Stage 2 runs only for an encounter whose best stage-1 score is below
-    ``settings.accept`` AND whose stage-1 candidates gave no certificate (a
-    certificate from stage 1 is as good as one from stage 2: both are verified in
-    float64), and its other starts only where the first start gave none
-    (:func:`second_stage`). An encounter's class is therefore the one-by-one
-    search's: avoidable wherever one of its candidates is a certificate.
-
-    Args:
-        config, params: static config and ONE parameter point (no batch axis).
-        scenarios: Scenario pytree with a leading axis B (host arrays).
-        n_steps, model: run length and USV model.
-        keys: B PRNG keys of stage 2 (``classify``'s ``key`` per encounter).
-        settings, prove: as for :func:`classify.classify`.
-
-    Returns:
-        B :class:`Outcome` (``seconds``: the batch's wall time shared equally).
-    """
-    start = time.perf_counter()
-    pending, needs = first_stage(config, params, scenarios, n_steps, model, settings)
+def _search(config, params, scenarios, n_steps, model, keys, settings, taut):
+    """Stages 1–3 for B rows (taut maneuvers if ``taut``): ``_check``'s (maneuvers,
+    certified, stage, d64, t64); stage 2 only where stage 1 gave no certificate."""
+    pending, needs = first_stage(
+        config, params, scenarios, n_steps, model, settings, taut
+    )
     top = settings.verify_top
     first = [_Pending(p.cands[:top], p.stages[:top]) for p in pending]
     chosen, ok, stage, d64, t64 = _check(
@@ -394,6 +386,91 @@ def classify_many(
         for n, b in enumerate(rows):
             ok[b], stage[b], d64[b], t64[b] = ok2[n], st2[n], d2[n], t2[n]
             chosen[b] = m2[n]
+    return chosen, ok, stage, d64, t64
+
+
+def _three_phase(config, params, scenarios, starts, keys, n_steps, model, settings):
+    """The taut stage's three-phase search for B rows, from each row's best taut
+    maneuver ``starts`` (B host maneuvers), :data:`THREE_PHASE_RUNS` runs per row:
+    ``_check``'s (maneuvers, certified, stage, d64, t64), stage 6 where certified."""
+    n = len(starts)
+    pending = [_Pending([m] * THREE_PHASE_RUNS, [6] * THREE_PHASE_RUNS) for m in starts]
+    pairs = [(b, j) for b in range(n) for j in range(THREE_PHASE_RUNS)]
+    runs = _cem_runs(
+        config, params, scenarios, pending, keys, pairs, n_steps, model, settings, 3
+    )
+    best = []
+    for b in range(n):
+        order = sorted(range(THREE_PHASE_RUNS), key=lambda j, b=b: -runs[(b, j)][1])
+        best.append(_Pending([runs[(b, j)][0] for j in order], [6] * len(order)))
+    return _check(config, params, scenarios, best, n_steps, model)
+
+
+def taut_stage(config, params, scenarios, found, keys, n_steps, model, settings):
+    """The taut stage for the rows of B without a certificate (``found`` (B,) bool
+    False): stages 1–3 with taut maneuvers, stage 2 for every such row; then, for
+    the rows still without one, the three-phase search from the best taut maneuver.
+
+    Returns (rows, and per row the maneuver, certified, stage (4: a constant
+    offset, 5: stage 2, 6: three-phase; 0: none), d64, t64).
+    """
+    rows = list(np.flatnonzero(~np.asarray(found)))
+    if not rows or not settings.taut:
+        return [], [], np.zeros(0, bool), np.zeros(0, int), np.zeros(0), np.zeros(0)
+    sub, sub_keys = _rows(scenarios, rows), [keys[b] for b in rows]
+    chosen, ok, stage, d64, t64 = _search(
+        config, params, sub, n_steps, model, sub_keys, settings, True
+    )
+    stage = np.where(ok, stage + 3, 0)
+    rest = list(np.flatnonzero(~ok))
+    if rest and settings.cem_rounds > 0:
+        out = _three_phase(
+            config, params, _rows(sub, rest), [chosen[b] for b in rest],
+            [jax.random.fold_in(sub_keys[b], 3) for b in rest], n_steps, model,
+            settings,
+        )  # fmt: skip
+        for n, b in enumerate(rest):
+            m, ok_n, _, d, t = (x[n] for x in out)
+            if ok_n or min(d, t) > min(d64[b], t64[b]):
+                chosen[b], ok[b], d64[b], t64[b] = m, ok_n, d, t
+                stage[b] = 6 if ok_n else 0
+    return rows, chosen, ok, stage, d64, t64
+
+
+def classify_many(
+    config, params, scenarios, n_steps: int, model: str, keys,
+    settings: SearchSettings = DEFAULT_SETTINGS, prove: bool = True,
+) -> list[Outcome]:  # fmt: skip
+    """Classify B scenarios (leading axis) in one pass of each stage.
+
+    Stage 2 runs only for an encounter whose best stage-1 score is below
+    ``settings.accept`` AND whose stage-1 candidates gave no certificate (a
+    certificate from stage 1 is as good as one from stage 2: both are verified in
+    float64), and its other starts only where the first start gave none
+    (:func:`second_stage`). An encounter's class is therefore the one-by-one
+    search's, or better: the taut stage (:func:`taut_stage`) runs only for the
+    encounters that stages 1–3 left without a certificate. Where it finds none
+    either, the reference is the one of larger min(d_bd,min, m_tet,min).
+
+    Args:
+        config, params: static config and ONE parameter point (no batch axis).
+        scenarios: Scenario pytree with a leading axis B (host arrays).
+        n_steps, model: run length and USV model.
+        keys: B PRNG keys of stage 2 (``classify``'s ``key`` per encounter).
+        settings, prove: as for :func:`classify.classify`.
+
+    Returns:
+        B :class:`Outcome` (``seconds``: the batch's wall time shared equally).
+    """
+    start = time.perf_counter()
+    chosen, ok, stage, d64, t64 = _search(
+        config, params, scenarios, n_steps, model, keys, settings, False
+    )
+    taut = taut_stage(config, params, scenarios, ok, keys, n_steps, model, settings)
+    for n, b in enumerate(taut[0]):
+        m, ok_n, st, d, t = (x[n] for x in taut[1:])
+        if ok_n or min(d, t) > min(d64[b], t64[b]):
+            chosen[b], ok[b], stage[b], d64[b], t64[b] = m, ok_n, st, d, t
     out = _outcomes(params, scenarios, ok, stage, d64, t64, n_steps, model, prove)
     for o, m in zip(out, chosen, strict=True):
         o.maneuver = m
@@ -401,52 +478,3 @@ def classify_many(
     for o in out:
         o.seconds = share
     return out
-
-
-def compile_jobs(
-    config, params, scenarios, n_steps: int, model: str, rows: int,
-    settings: SearchSettings = DEFAULT_SETTINGS,
-) -> list:  # fmt: skip
-    """Callables, one per kernel, that compile ahead of time (``lower().compile()``,
-    kept in ``jax.jit``'s own cache) what :func:`classify_many` runs on batches of
-    ``rows`` rows of ``scenarios``, e.g. on a thread while something else runs."""
-    from ttavo_jax.avoid import proof
-
-    dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
-    duration = float(n_steps) * dt
-    cands = base_maneuvers(duration, np.asarray(scenarios.usv_position).dtype)
-    ms = _stack([_take_maneuver(cands, 0)] * CHECK_BATCH)
-    check = _rows(scenarios, [0] * CHECK_BATCH)
-    pairs = _rows(scenarios, [0] * CEM_BATCH)
-    starts = _stack([_take_maneuver(cands, 0)] * CEM_BATCH)
-
-    def stage1():
-        sub = _rows(scenarios, [0] * rows)
-        args = (config, params, sub, cands, n_steps, model)
-        scores_batch.lower(*args, settings.stride, settings.iterations).compile()
-
-    def stage2():
-        keys = jnp.stack(
-            [jax.random.fold_in(jax.random.key(0), j) for j in range(CEM_BATCH)]
-        )
-        args = (config, params, pairs, starts, keys, n_steps, model)
-        cem_batch.lower(*args, settings, duration).compile()
-
-    def stage3():
-        margins_batch.lower(config, params, check, ms, n_steps, model).compile()
-
-    def float64():
-        with jax.enable_x64(True):  # host float64 rows, as ``_margins`` passes them
-            every = list(range(CHECK_BATCH))
-            args = (_to64(params), _rows(_to64(check), every), _rows(_to64(ms), every))
-            margins_batch.lower(config, *args, n_steps, model).compile()
-
-    def prove():
-        one = _rows(scenarios, 0)
-        with jax.enable_x64(True):
-            args = (proof._float64(params), proof._float64(one))
-            static = dict(n_steps=n_steps, model=model, grid=proof.GRID_CELLS)
-            static.update(macro=proof.MACRO_STEPS, margin=float(proof.MARGIN_M))
-            proof._prove_jit.lower(*args, **static).compile()
-
-    return [stage1, stage3, float64, stage2, prove]
