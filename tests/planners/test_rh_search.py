@@ -258,10 +258,10 @@ def test_replan_picks_a_safe_maneuver_when_one_exists():
     memory = RhMemory.initial(params, jnp.asarray([1.0, 0.0]))
     chosen, best, _ = rh_search.choose(CONFIG, params, obs, memory, DT)
     track = _maneuver([0.0, 0.0], [0.0, 0.0], rh_search.NEVER)
-    m_track, _, _ = rh_search.predicted_margins(CONFIG, params, obs, memory, track, DT)
-    m_best, _, _ = rh_search.predicted_margins(
-        CONFIG, params, obs, memory, rh_search.maneuver_of(chosen), DT
+    pair = jax.tree.map(
+        lambda a, b: jnp.stack([a, b]), track, rh_search.maneuver_of(chosen)
     )
+    (m_track, m_best), _, _ = rh_search.score_pool(CONFIG, params, obs, memory, pair, DT)
     assert float(m_track) < 0 < float(m_best)
     # The chosen one ties with the best (capped margins within the tolerance).
     cap = float(params.rh_margin_cap)

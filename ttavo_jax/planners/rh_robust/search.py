@@ -168,23 +168,18 @@ def _schedule(params, memory, t, d3, dt):
     return length, slack
 
 
-def predicted_margins(config, params, obs, memory, m, dt):
-    """Score one maneuver (no leading axis): margin (), cost (), d_bd,min (N,) m.
-
-    As ``rh_search.search.predicted_margins`` on this module's predictions; the
-    tether term is 40·min_j(m_tet,j − slack_j/2).
-    """
+def predict_score(params, obs, memory, m, dt):
+    """One maneuver (no leading axis) as an ``rh_search.search.PathScore`` on this
+    module's predictions; the tether term is 40·min_j(m_tet,j − slack_j/2)."""
     t, usv, hrov = _path(params, obs, memory, m)
     d_xy, d3 = rh.path_distances(obs, usv, hrov)
     length, slack = _schedule(params, memory, t, d3, dt)
-    return rh.score_path(
-        config, params, obs, memory, t, usv, hrov, d_xy, d3, length, slack
-    )
+    return rh.score_path(memory, t, usv, hrov, d_xy, d3, length, slack)
 
 
 def choose(config, params, obs, memory, dt):
     """Re-plan: rh-search's candidates, refinement and selection on these scores."""
-    return rh.choose(config, params, obs, memory, dt, margins=predicted_margins)
+    return rh.choose(config, params, obs, memory, dt, predict=predict_score)
 
 
 def act(config, params, obs, memory, dt, best_margin, in_risk):

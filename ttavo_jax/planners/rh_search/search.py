@@ -43,7 +43,6 @@ from jax.typing import ArrayLike
 from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.guidance import los_nominal
-from ttavo_jax.core.metrics import step_metrics
 from ttavo_jax.core.types import (
     MODE_EVASIVE,
     MODE_NOMINAL,
@@ -51,8 +50,8 @@ from ttavo_jax.core.types import (
     Observation,
     Params,
 )
-from ttavo_jax.core.vehicles import obstacles_at
 from ttavo_jax.planners.rh_search import refine as rh_refine
+from ttavo_jax.planners.rh_search import screen as rh_screen
 
 RH_SAMPLES = 61  # coarse samples over the horizon (step rh_horizon / 60), static
 OFFSET_RADII = (8.0, 15.0, 25.0, 35.0, 50.0, 70.0)  # m, polar grid of offsets
@@ -277,26 +276,38 @@ def command_length(
     return jnp.minimum(jnp.maximum(need, lo), hi)
 
 
-def predicted_margins(
-    config: Config,
-    params: Params,
-    obs: Observation,
-    memory: RhMemory,
-    m: Maneuvers,
-    dt: ArrayLike,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Score one maneuver (no leading axis): margin (), cost (), d_bd,min (N,) m.
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PathScore:
+    """One maneuver's prediction as the domain screen and the selection read it.
 
-    d_bd and m_tet at each coarse sample use ``metrics.step_metrics`` with
-    ``planner.tether_radius`` (from the longer of L at the previous sample and at
-    this one, see below) and the predicted obstacles.
+    A pool has a leading candidate axis C on every field.
+
+    Attributes:
+        t: (J,) s from now, the coarse samples.
+        usv, hrov: (J, 2) m, predicted positions.
+        radius_length: (J,) m, the tether length whose radius scores sample j.
+        tether_score: () m, 40·min_j(m_tet,j − slack_j/2).
+        cost: () m, mean predicted d_xy (the tracking cost).
     """
+
+    t: jax.Array
+    usv: jax.Array
+    hrov: jax.Array
+    radius_length: jax.Array
+    tether_score: jax.Array
+    cost: jax.Array
+
+
+def predict_score(
+    params: Params, obs: Observation, memory: RhMemory, m: Maneuvers, dt: ArrayLike
+) -> PathScore:
+    """rh-search's prediction of one maneuver (no leading axis) as a
+    :class:`PathScore`: kinematic tracking, constant-velocity HROV, ``tether_plan``."""
     t, usv, hrov = predict_path(params, obs, m, memory.current)
     d_xy, d3 = path_distances(obs, usv, hrov)
     length = tether_plan(params, memory.tether_length, d3, dt)
-    return score_path(
-        config, params, obs, memory, t, usv, hrov, d_xy, d3, length, TETHER_SLACK
-    )
+    return score_path(memory, t, usv, hrov, d_xy, d3, length, TETHER_SLACK)
 
 
 def path_distances(obs: Observation, usv: jax.Array, hrov: jax.Array):
@@ -306,31 +317,47 @@ def path_distances(obs: Observation, usv: jax.Array, hrov: jax.Array):
     return d_xy, jnp.sqrt(d_xy**2 + depth**2)
 
 
-def score_path(config, params, obs, memory, t, usv, hrov, d_xy, d3, length, slack):
-    """Margin (), cost (), d_bd,min (N,) m of one predicted path and tether schedule.
+def score_path(memory, t, usv, hrov, d_xy, d3, length, slack) -> PathScore:
+    """The :class:`PathScore` of one predicted path and tether schedule.
 
     ``t`` (J,) s, ``usv`` / ``hrov`` (J, 2) m, ``d_xy`` / ``d3`` / ``length`` (J,) m,
-    ``slack`` m (scalar or (J,)): the tether term is 40·min_j(m_tet,j − slack_j/2).
+    ``slack`` m (scalar or (J,)): the tether term is 40·min_j(m_tet,j − slack_j/2),
+    m_tet = L − d_UH as in ``metrics.step_metrics``.
     """
     # The metrics take r_disc from L of the previous step. Between two coarse
     # samples L moves by up to L̇_rel·h, so the radius of sample j is taken from the
     # longer of L_{j−1} and L_j: never smaller than at any step in between.
     prev = jnp.concatenate([memory.tether_length[None], length[:-1]])
     prev = jnp.maximum(prev, length)
+    tether_score = TETHER_SCORE_GAIN * jnp.min(length - d3 - 0.5 * slack)
+    return PathScore(t, usv, hrov, prev, tether_score, jnp.mean(d_xy))
 
-    def at(tj, p, hp, lp, lj, d3j, dxyj):
-        seen = obstacles_at(obs.obstacles, tj)
-        p3 = jnp.concatenate([p, obs.usv_position[2:]])
-        h3 = jnp.concatenate([hp, obs.hrov_position[2:]])
-        o = dataclasses.replace(obs, usv_position=p3, hrov_position=h3, obstacles=seen)
-        r = tether_radius(config, params, o, lp)
-        return step_metrics(p, seen, r, params.hull_radius, lj, d3j, dxyj)
 
-    sm = jax.vmap(at)(t, usv, hrov, prev, length, d3, d_xy)
-    d_bd_min = jnp.min(sm.d_bd, axis=0)  # (N,)
-    tether_score = TETHER_SCORE_GAIN * jnp.min(sm.m_tet - 0.5 * slack)
-    margin = jnp.minimum(jnp.min(d_bd_min), tether_score)
-    return margin, jnp.mean(d_xy), d_bd_min
+def score_pool(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    memory: RhMemory,
+    pool: Maneuvers,
+    dt: ArrayLike,
+    predict=predict_score,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Margin (C,), cost (C,) m and d_bd,min (C, N) m of a pool of C maneuvers.
+
+    d_bd and m_tet at each coarse sample are the metrics' (``metrics.step_metrics``
+    with ``planner.tether_radius`` from ``PathScore.radius_length``, against the
+    predicted obstacles); d_bd is computed exactly only where it may be ≤
+    ``rh_margin_cap`` (``screen.domain_margins``: above the cap d_bd,min is a lower
+    bound, above the cap too). Margin = min(d_bd,min, tether score).
+    ``predict(params, obs, memory, m, dt)`` scores one maneuver (default
+    :func:`predict_score`); rh-robust passes its own predictions.
+    """
+    paths = jax.vmap(functools.partial(predict, params, obs, memory, dt=dt))(pool)
+    d_bd_min = rh_screen.domain_margins(
+        config, params, obs, paths.t[0], paths.usv, paths.hrov, paths.radius_length
+    )
+    margin = jnp.minimum(jnp.min(d_bd_min, axis=-1), paths.tether_score)
+    return margin, paths.cost, d_bd_min
 
 
 def choose(
@@ -339,21 +366,17 @@ def choose(
     obs: Observation,
     memory: RhMemory,
     dt: ArrayLike,
-    margins=None,
+    predict=predict_score,
 ) -> tuple[RhMemory, jax.Array, jax.Array]:
     """Re-plan: the new maneuver in ``memory``, best margin (), in-risk mask (N,).
 
-    The fixed candidates are scored, then refined (``rh_refine``) around the best;
-    the selection runs over all of them (index 0 stays the current maneuver).
-    ``margins`` scores one maneuver (``predicted_margins``' signature and outputs;
-    default :func:`predicted_margins`); rh-robust passes its own predictions.
+    The fixed candidates are scored (:func:`score_pool` with ``predict``), then
+    refined (``rh_refine``) around the best; the selection runs over all of them
+    (index 0 stays the current maneuver).
     """
+    score = functools.partial(score_pool, config, params, obs, memory, dt=dt)
+    score = functools.partial(score, predict=predict)
     pool = candidates(obs, memory)
-    score = jax.vmap(
-        functools.partial(
-            margins or predicted_margins, config, params, obs, memory, dt=dt
-        )
-    )
     margin, cost, d_bd_min = score(pool)
     draws = rh_refine.design(margin.dtype)
     for r in range(rh_refine.rounds()):

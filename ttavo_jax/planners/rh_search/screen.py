@@ -1,0 +1,215 @@
+"""Screened domain margins of rh-search's candidates (docs/rh_search.md, "Score").
+
+A candidate's d_bd,min enters a re-plan only through min(·, rh_margin_cap) (the
+selection and the refinement's ranking), the in-risk test d_bd,min ≤ cap, and the sign
+of its margin (``pre_empty``). So d_bd at a (candidate, sample, obstacle) triple is
+computed exactly — ``metrics.step_metrics`` (30 Newton steps) with
+``envelope.tether_radius``, as before — only where a cheap lower bound of it is at most
+max(cap, 0) + ``SCREEN_TOL``. Elsewhere the bound (> cap) stands in: every exact value
+≤ cap is the same, every value above the cap stays above it, and so every decision is
+the one the unscreened search makes.
+
+The bound is sd_lower − r_upper:
+
+* sd_lower, of the signed distance to D_obs: the support line at a boundary point one
+  Newton step from the radial point (``tta_vo.vo.endpoint_bounds``, valid everywhere);
+* r_upper, of every active obstacle's tether radius r_disc,i at the sample: a layer's
+  radius is at most |w₁| + s₁ (the exact-mode value, ``envelope.layer_max_distance``);
+  over the depth range [−D_max, 0] of the active obstacles' layers w₁ is linear in the
+  depth and s₁ largest nearest the spheroid's centre, so r_upper = max(|w₁(0)|,
+  |w₁(−D_max)|) + s₁(z*) + δ_samp, at least r_safe: three section evaluations per
+  sample instead of N·N_z.
+
+The triples left undecided are compacted in blocks of ``BLOCK_SAMPLES`` samples and
+evaluated ``EXACT_BLOCKS`` blocks at a time in a ``while_loop``: as many rounds as the
+scenario needs (under ``vmap``, as many as the batch's most crowded scenario needs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from ttavo_jax.core.envelope import DEGENERATE_MINOR, tether_radius
+from ttavo_jax.core.geometry import (
+    obstacle_semi_axes,
+    obstacle_signed_distance,
+    safe_sqrt,
+)
+from ttavo_jax.core.metrics import METRIC_ITERATIONS
+from ttavo_jax.core.types import Config, Observation, Obstacles, Params
+from ttavo_jax.core.vehicles import obstacles_at
+from ttavo_jax.planners.tta_vo.vo import endpoint_bounds
+
+SCREEN_TOL = 0.05  # m, far above the float32 round-off of the bounds and the exact d_bd
+BLOCK_SAMPLES = 8  # consecutive samples per unit of compaction (static)
+EXACT_BLOCKS = 64  # blocks per round of exact evaluation (static)
+
+
+def radius_upper(
+    params: Params,
+    d_xy: jax.Array,
+    usv_z: jax.Array,
+    hrov_z: jax.Array,
+    tether_length: jax.Array,
+    draft_max: jax.Array,
+) -> jax.Array:
+    """(…) m, ≥ ``envelope.tether_radius`` of every obstacle with draft ≤ ``draft_max``.
+
+    r_disc depends on the foci only through their horizontal distance ``d_xy`` and
+    their heights ``usv_z`` / ``hrov_z`` (m), so the spheroid and its sections
+    (``envelope.tether_spheroid`` / ``cross_section``) are written here on scalar
+    components, the HROV on the +x axis of the USV: all arrays broadcast together and
+    vectorise over the candidates and samples. ``tether_length`` (…) m.
+    """
+    dz = hrov_z - usv_z
+    d = jnp.sqrt(d_xy * d_xy + dz * dz)
+    over = tether_length <= d
+    a = jnp.where(over, d, tether_length) / 2
+    b2 = jnp.where(over, 0.0, (tether_length - d) * (tether_length + d) / 4)
+    b = jnp.maximum(safe_sqrt(b2), DEGENERATE_MINOR)
+    a = jnp.maximum(a, b)
+    d_ok = d > 0
+    inv_d = 1.0 / jnp.where(d_ok, d, 1.0)
+    h = jnp.where(d_ok, d_xy * inv_d, 0.0)  # |e_a,xy|
+    ez = jnp.where(d_ok, dz * inv_d, -1.0)
+    lam = a * a * ez * ez + b * b * h * h
+    inv_lam = 1.0 / jnp.where(lam > 0, lam, 1.0)
+    center_z = (usv_z + hrov_z) / 2
+    drift = (a - b) * (a + b) * ez * h * inv_lam  # α₀ per m of ζ
+
+    def offset(z):  # w₁ = (c − p_USV)_xy·e₁ + α₀
+        return d_xy / 2 + drift * (z - center_z)
+
+    zeta = jnp.clip(center_z, -draft_max, 0.0) - center_z
+    rho = jnp.maximum(1.0 - zeta * zeta * inv_lam, 0.0)
+    s1 = safe_sqrt(rho * a * a * b * b * inv_lam)
+    reach = jnp.maximum(jnp.abs(offset(0.0)), jnp.abs(offset(-draft_max))) + s1
+    return jnp.maximum(reach + params.sampling_margin, params.usv_safety_radius)
+
+
+def domain_bounds(
+    params: Params,
+    obs: Observation,
+    seen: Obstacles,
+    usv: jax.Array,
+    hrov: jax.Array,
+    radius_length: jax.Array,
+) -> jax.Array:
+    """(N, C, J) m, a lower bound of d_bd = sd − r_disc (module docstring).
+
+    ``seen`` holds the predicted obstacles at the J samples (fields (J, N, …)),
+    ``usv`` / ``hrov`` (C, J, 2) m the predicted paths, ``radius_length`` (C, J) m
+    the tether length whose radius scores each sample. The obstacle axis leads and
+    the samples are last, so that the arithmetic vectorises.
+    """
+    a, b = obstacle_semi_axes(seen.length.T, seen.beam.T)  # (N, J)
+    a, b = a[:, None], b[:, None]
+    heading = seen.heading.T[:, None]
+    cos, sin = jnp.cos(heading), jnp.sin(heading)
+    dx = usv[None, ..., 0] - seen.position[..., 0].T[:, None]  # (N, C, J)
+    dy = usv[None, ..., 1] - seen.position[..., 1].T[:, None]
+    sd_lower, _ = endpoint_bounds(cos * dx + sin * dy, cos * dy - sin * dx, a, b)
+    draft_max = jnp.max(jnp.where(seen.active[0], seen.draft[0], 0.0))
+    gap = usv - hrov
+    r_upper = radius_upper(
+        params,
+        jnp.sqrt(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1]),
+        obs.usv_position[2],
+        obs.hrov_position[2],
+        radius_length,
+        draft_max,
+    )
+    return sd_lower - r_upper
+
+
+def domain_margins(
+    config: Config,
+    params: Params,
+    obs: Observation,
+    t: jax.Array,
+    usv: jax.Array,
+    hrov: jax.Array,
+    radius_length: jax.Array,
+) -> jax.Array:
+    """(C, N) m, d_bd,min per candidate and obstacle: exact where ≤ ``rh_margin_cap``.
+
+    Above the cap the value is a lower bound that is above the cap too; +inf for
+    inactive slots. ``t`` (J,) s are the samples, ``usv`` / ``hrov`` (C, J, 2) m the
+    candidates' predicted paths, ``radius_length`` (C, J) m the tether length whose
+    radius scores each sample (``search.score_path``).
+    """
+    seen = jax.vmap(obstacles_at, (None, 0))(obs.obstacles, t)  # (J, N, …)
+    bound = domain_bounds(params, obs, seen, usv, hrov, radius_length)
+    active = jnp.broadcast_to(seen.active.T[:, None], bound.shape)
+    threshold = jnp.maximum(params.rh_margin_cap, 0.0) + SCREEN_TOL
+    need = active & (bound <= threshold)
+
+    def exact(flat_index):  # (K,) indices → (K,) d_bd, as metrics.step_metrics
+        n, c, j = jnp.unravel_index(flat_index, bound.shape)
+        one = jax.tree.map(lambda x: x[j, n], seen)  # (K, …) predicted obstacles
+        p, hp = usv[c, j], hrov[c, j]
+        sd = obstacle_signed_distance(
+            p,
+            one.position[:, :2],
+            one.heading,
+            one.length,
+            one.beam,
+            METRIC_ITERATIONS,
+        )
+
+        def radius(p, hp, length, draft):
+            o = dataclasses.replace(
+                obs,
+                usv_position=jnp.concatenate([p, obs.usv_position[2:]]),
+                hrov_position=jnp.concatenate([hp, obs.hrov_position[2:]]),
+                obstacles=dataclasses.replace(obs.obstacles, draft=draft[None]),
+            )
+            return tether_radius(config, params, o, length)[0]
+
+        r = jax.vmap(radius)(p, hp, radius_length[c, j], one.draft)
+        return jnp.where(one.active, sd - r, jnp.inf)
+
+    d_exact = _compacted(exact, need)
+    d_bd = jnp.where(need, d_exact, jnp.where(active, bound, jnp.inf))
+    return jnp.min(d_bd, axis=-1).T
+
+
+def _compacted(fn, need: jax.Array) -> jax.Array:
+    """(N, C, J) ``fn`` at the triples where ``need`` (N, C, J) bool (+inf elsewhere).
+
+    Blocks of ``BLOCK_SAMPLES`` consecutive samples of one (obstacle, candidate) pair
+    are the unit of compaction (a cheap prefix sum over few blocks; most needed
+    triples come in runs): the blocks with a needed triple are gathered in order and
+    evaluated ``EXACT_BLOCKS`` at a time, in as many rounds as there are chunks.
+    ``fn`` maps (K,) flat triple indices to (K,) values.
+    """
+    n, c, j = need.shape
+    jp = -(-j // BLOCK_SAMPLES) * BLOCK_SAMPLES
+    blocks = jnp.pad(need, ((0, 0), (0, 0), (0, jp - j)))
+    blocks = jnp.any(blocks.reshape(-1, BLOCK_SAMPLES), axis=-1)  # (M,)
+    m = blocks.shape[0]
+    rank = jnp.cumsum(blocks.astype(jnp.int32)) - 1
+    order = jnp.full(m + EXACT_BLOCKS, m, jnp.int32)
+    order = order.at[jnp.where(blocks, rank, m + EXACT_BLOCKS)].set(
+        jnp.arange(m, dtype=jnp.int32), mode="drop"
+    )
+    rounds = (rank[-1] + EXACT_BLOCKS) // EXACT_BLOCKS  # ⌈needed blocks / chunk⌉
+    step = jnp.arange(BLOCK_SAMPLES, dtype=jnp.int32)
+
+    def body(state):
+        r, out = state
+        block = jax.lax.dynamic_slice(order, (r * EXACT_BLOCKS,), (EXACT_BLOCKS,))
+        sample = (block % (jp // BLOCK_SAMPLES))[:, None] * BLOCK_SAMPLES + step
+        pair = (block // (jp // BLOCK_SAMPLES))[:, None]
+        flat = (pair * j + jnp.minimum(sample, j - 1)).reshape(-1)
+        value = fn(jnp.minimum(flat, n * c * j - 1))
+        keep = ((block < m)[:, None] & (sample < j)).reshape(-1)
+        return r + 1, out.at[jnp.where(keep, flat, n * c * j)].set(value, mode="drop")
+
+    dtype = jax.eval_shape(fn, jnp.zeros(EXACT_BLOCKS, jnp.int32)).dtype
+    start = (jnp.zeros((), jnp.int32), jnp.full(n * c * j, jnp.inf, dtype))
+    out = jax.lax.while_loop(lambda s: s[0] < rounds, body, start)[1]
+    return out.reshape(need.shape)
