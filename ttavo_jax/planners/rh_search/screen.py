@@ -48,15 +48,16 @@ BLOCK_SAMPLES = 8  # consecutive samples per unit of compaction (static)
 EXACT_BLOCKS = 64  # blocks per round of exact evaluation (static)
 
 
-def radius_upper(
+def radius_bounds(
     params: Params,
     d_xy: jax.Array,
     usv_z: jax.Array,
     hrov_z: jax.Array,
     tether_length: jax.Array,
     draft_max: jax.Array,
-) -> jax.Array:
-    """(…) m, ≥ ``envelope.tether_radius`` of every obstacle with draft ≤ ``draft_max``.
+) -> tuple[jax.Array, jax.Array]:
+    """(…) m lower and upper bounds of ``envelope.tether_radius`` of every obstacle
+    with draft ≤ ``draft_max`` (module docstring).
 
     r_disc depends on the foci only through their horizontal distance ``d_xy`` and
     their heights ``usv_z`` / ``hrov_z`` (m), so the spheroid and its sections
@@ -83,11 +84,19 @@ def radius_upper(
     def offset(z):  # w₁ = (c − p_USV)_xy·e₁ + α₀
         return d_xy / 2 + drift * (z - center_z)
 
-    zeta = jnp.clip(center_z, -draft_max, 0.0) - center_z
-    rho = jnp.maximum(1.0 - zeta * zeta * inv_lam, 0.0)
-    s1 = safe_sqrt(rho * a * a * b * b * inv_lam)
-    reach = jnp.maximum(jnp.abs(offset(0.0)), jnp.abs(offset(-draft_max))) + s1
-    return jnp.maximum(reach + params.sampling_margin, params.usv_safety_radius)
+    def s1(z):  # the section's larger semi-axis at height z, and ρ
+        zeta = z - center_z
+        rho = 1.0 - zeta * zeta * inv_lam
+        return safe_sqrt(jnp.maximum(rho, 0.0) * a * a * b * b * inv_lam), rho
+
+    widest, _ = s1(jnp.clip(center_z, -draft_max, 0.0))
+    reach = jnp.maximum(jnp.abs(offset(0.0)), jnp.abs(offset(-draft_max))) + widest
+    # Lower: the top layer (z = 0, every obstacle's) at θ = 0, where it is clearly
+    # non-empty: |w₁ + s₁| ≤ its sampled maximum.
+    top, rho_top = s1(0.0)
+    near = jnp.where(rho_top > 1e-3, jnp.abs(offset(0.0) + top), -jnp.inf)
+    margin, floor = params.sampling_margin, params.usv_safety_radius
+    return jnp.maximum(near + margin, floor), jnp.maximum(reach + margin, floor)
 
 
 def domain_bounds(
@@ -97,8 +106,8 @@ def domain_bounds(
     usv: jax.Array,
     hrov: jax.Array,
     radius_length: jax.Array,
-) -> jax.Array:
-    """(N, C, J) m, a lower bound of d_bd = sd − r_disc (module docstring).
+) -> tuple[jax.Array, jax.Array]:
+    """(N, C, J) m, lower and upper bounds of d_bd = sd − r_disc (module docstring).
 
     ``seen`` holds the predicted obstacles at the J samples (fields (J, N, …)),
     ``usv`` / ``hrov`` (C, J, 2) m the predicted paths, ``radius_length`` (C, J) m
@@ -111,10 +120,12 @@ def domain_bounds(
     cos, sin = jnp.cos(heading), jnp.sin(heading)
     dx = usv[None, ..., 0] - seen.position[..., 0].T[:, None]  # (N, C, J)
     dy = usv[None, ..., 1] - seen.position[..., 1].T[:, None]
-    sd_lower, _ = endpoint_bounds(cos * dx + sin * dy, cos * dy - sin * dx, a, b)
+    sd_lower, sd_upper = endpoint_bounds(
+        cos * dx + sin * dy, cos * dy - sin * dx, a, b
+    )
     draft_max = jnp.max(jnp.where(seen.active[0], seen.draft[0], 0.0))
     gap = usv - hrov
-    r_upper = radius_upper(
+    r_lower, r_upper = radius_bounds(
         params,
         jnp.sqrt(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1]),
         obs.usv_position[2],
@@ -122,10 +133,10 @@ def domain_bounds(
         radius_length,
         draft_max,
     )
-    return sd_lower - r_upper
+    return sd_lower - r_upper, sd_upper - r_lower
 
 
-def domain_margins(
+def domain_minima(
     config: Config,
     params: Params,
     obs: Observation,
@@ -133,19 +144,26 @@ def domain_margins(
     usv: jax.Array,
     hrov: jax.Array,
     radius_length: jax.Array,
+    per_obstacle: bool,
 ) -> jax.Array:
-    """(C, N) m, d_bd,min per candidate and obstacle: exact where ≤ ``rh_margin_cap``.
+    """(C, N) m, d_bd,min per candidate and obstacle, exact where it matters.
 
-    Above the cap the value is a lower bound that is above the cap too; +inf for
-    inactive slots. ``t`` (J,) s are the samples, ``usv`` / ``hrov`` (C, J, 2) m the
-    candidates' predicted paths, ``radius_length`` (C, J) m the tether length whose
-    radius scores each sample (``search.score_path``).
+    ``per_obstacle`` (static) True: every entry is exact where ≤ ``rh_margin_cap``
+    (the in-risk test); False: only each row's minimum over the obstacles is (the
+    margin), and a triple is also skipped where its lower bound exceeds an upper bound
+    of the row's minimum. Elsewhere the value is a lower bound above the cap or above
+    the row's minimum; +inf for inactive slots. ``t`` (J,) s are the samples, ``usv``
+    / ``hrov`` (C, J, 2) m the predicted paths, ``radius_length`` (C, J) m the tether
+    length whose radius scores each sample (``search.score_path``).
     """
     seen = jax.vmap(obstacles_at, (None, 0))(obs.obstacles, t)  # (J, N, …)
-    bound = domain_bounds(params, obs, seen, usv, hrov, radius_length)
+    bound, upper = domain_bounds(params, obs, seen, usv, hrov, radius_length)
     active = jnp.broadcast_to(seen.active.T[:, None], bound.shape)
-    threshold = jnp.maximum(params.rh_margin_cap, 0.0) + SCREEN_TOL
-    need = active & (bound <= threshold)
+    limit = jnp.maximum(params.rh_margin_cap, 0.0)
+    if not per_obstacle:
+        row_upper = jnp.min(jnp.where(active, upper, jnp.inf), axis=(0, 2))  # (C,)
+        limit = jnp.minimum(limit, row_upper)[None, :, None]
+    need = active & (bound <= limit + SCREEN_TOL)
 
     def exact(flat_index):  # (K,) indices → (K,) d_bd, as metrics.step_metrics
         n, c, j = jnp.unravel_index(flat_index, bound.shape)

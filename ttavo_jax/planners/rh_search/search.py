@@ -341,23 +341,35 @@ def score_pool(
     pool: Maneuvers,
     dt: ArrayLike,
     predict=predict_score,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Margin (C,), cost (C,) m and d_bd,min (C, N) m of a pool of C maneuvers.
+) -> tuple[jax.Array, PathScore]:
+    """Margins (C,) m of a pool of C maneuvers, and their :class:`PathScore`.
 
     d_bd and m_tet at each coarse sample are the metrics' (``metrics.step_metrics``
     with ``planner.tether_radius`` from ``PathScore.radius_length``, against the
-    predicted obstacles); d_bd is computed exactly only where it may be ≤
-    ``rh_margin_cap`` (``screen.domain_margins``: above the cap d_bd,min is a lower
-    bound, above the cap too). Margin = min(d_bd,min, tether score).
+    predicted obstacles); d_bd is computed exactly only where it may be the
+    candidate's minimum and ≤ ``rh_margin_cap`` (``screen.domain_minima``).
+    Margin = min(d_bd,min, tether score), exact where ≤ the cap, above it elsewhere.
     ``predict(params, obs, memory, m, dt)`` scores one maneuver (default
     :func:`predict_score`); rh-robust passes its own predictions.
     """
     paths = jax.vmap(functools.partial(predict, params, obs, memory, dt=dt))(pool)
-    d_bd_min = rh_screen.domain_margins(
-        config, params, obs, paths.t[0], paths.usv, paths.hrov, paths.radius_length
-    )
+    d_bd_min = domain_minima(config, params, obs, paths, per_obstacle=False)
     margin = jnp.minimum(jnp.min(d_bd_min, axis=-1), paths.tether_score)
-    return margin, paths.cost, d_bd_min
+    return margin, paths
+
+
+def domain_minima(config, params, obs, paths: PathScore, per_obstacle: bool):
+    """(C, N) m, ``screen.domain_minima`` of a pool's paths."""
+    return rh_screen.domain_minima(
+        config,
+        params,
+        obs,
+        paths.t[0],
+        paths.usv,
+        paths.hrov,
+        paths.radius_length,
+        per_obstacle,
+    )
 
 
 def choose(
@@ -377,21 +389,22 @@ def choose(
     score = functools.partial(score_pool, config, params, obs, memory, dt=dt)
     score = functools.partial(score, predict=predict)
     pool = candidates(obs, memory)
-    margin, cost, d_bd_min = score(pool)
+    margin, paths = score(pool)
     draws = rh_refine.design(margin.dtype)
     for r in range(rh_refine.rounds()):
-        order = rh_refine.rank(margin, cost, params.rh_margin_cap)
+        order = rh_refine.rank(margin, paths.cost, params.rh_margin_cap)
         new = rh_refine.perturb(
             pool, order, r, obs.hrov_position[:2], params.rh_horizon, draws
         )
-        scored = score(new)
-        pool = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), pool, new)
-        margin, cost, d_bd_min = (
-            jnp.concatenate([a, b])
-            for a, b in zip((margin, cost, d_bd_min), scored, strict=True)
+        new_margin, new_paths = score(new)
+        pool, paths = (
+            jax.tree.map(lambda a, b: jnp.concatenate([a, b]), x, y)
+            for x, y in ((pool, new), (paths, new_paths))
         )
+        margin = jnp.concatenate([margin, new_margin])
     capped = jnp.minimum(margin, params.rh_margin_cap)
     best = jnp.max(capped)
+    cost = paths.cost
     switch = jnp.where(jnp.arange(cost.shape[0]) == 0, 0.0, params.rh_switch_cost)
     total = jnp.where(capped >= best - MARGIN_TOL, cost + switch, jnp.inf)
     i = jnp.argmin(total)
@@ -403,7 +416,9 @@ def choose(
         offset2=pool.offset2[i],
         switch_in=pool.switch[i],
     )
-    return chosen, jnp.max(margin), d_bd_min[i] <= params.rh_margin_cap
+    one = jax.tree.map(lambda x: x[i][None], paths)
+    d_bd_min = domain_minima(config, params, obs, one, per_obstacle=True)[0]
+    return chosen, jnp.max(margin), d_bd_min <= params.rh_margin_cap
 
 
 def act(
