@@ -120,9 +120,7 @@ def domain_bounds(
     cos, sin = jnp.cos(heading), jnp.sin(heading)
     dx = usv[None, ..., 0] - seen.position[..., 0].T[:, None]  # (N, C, J)
     dy = usv[None, ..., 1] - seen.position[..., 1].T[:, None]
-    sd_lower, sd_upper = endpoint_bounds(
-        cos * dx + sin * dy, cos * dy - sin * dx, a, b
-    )
+    sd_lower, sd_upper = endpoint_bounds(cos * dx + sin * dy, cos * dy - sin * dx, a, b)
     draft_max = jnp.max(jnp.where(seen.active[0], seen.draft[0], 0.0))
     gap = usv - hrov
     r_lower, r_upper = radius_bounds(
