@@ -261,7 +261,9 @@ def test_replan_picks_a_safe_maneuver_when_one_exists():
     pair = jax.tree.map(
         lambda a, b: jnp.stack([a, b]), track, rh_search.maneuver_of(chosen)
     )
-    (m_track, m_best), _ = rh_search.score_pool(CONFIG, params, obs, memory, pair, DT)
+    (m_track, m_best), _ = rh_search.score_pool(
+        CONFIG, params, obs, memory, pair, DT, rh_search.predict_score
+    )
     assert float(m_track) < 0 < float(m_best)
     # The chosen one ties with the best (capped margins within the tolerance).
     cap = float(params.rh_margin_cap)

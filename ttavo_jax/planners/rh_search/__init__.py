@@ -1,7 +1,9 @@
 """rh-search: the receding-horizon maneuver search as a planner (docs/rh_search.md).
 
 Entry point: :data:`RH_SEARCH` (registered by name in ``planners.registry``). The
-search is ``search.py``, the refinement of the best candidates ``refine.py``.
+search is ``search.py``, the refinement of the best candidates ``refine.py``, the
+scoring of predicted paths ``score.py`` and its screened domain distances
+``screen.py``.
 """
 
 from __future__ import annotations

@@ -51,14 +51,19 @@ from ttavo_jax.core.types import (
     Params,
 )
 from ttavo_jax.planners.rh_search import refine as rh_refine
-from ttavo_jax.planners.rh_search import screen as rh_screen
+from ttavo_jax.planners.rh_search.score import (
+    PathScore,
+    domain_minima,
+    path_distances,
+    score_path,
+    score_pool,
+)
 
 RH_SAMPLES = 61  # coarse samples over the horizon (step rh_horizon / 60), static
 OFFSET_RADII = (8.0, 15.0, 25.0, 35.0, 50.0, 70.0)  # m, polar grid of offsets
 OFFSET_ANGLES = 16  # directions per radius, in the route frame
 TETHER_SLACK = 0.3  # m, L − d_UH kept where the rates allow
 MARGIN_TOL = 0.25  # m, margins within this of the best tie
-TETHER_SCORE_GAIN = 40.0  # m of margin per m of tether margin (avoid.certificate)
 NEVER = 1e9  # s, "time since the last re-plan" before the first one
 CURRENT_TIME_S = 5.0  # s, low-pass time constant of the current estimate
 CURRENT_MAX = 0.5  # m/s, bound on the current estimate
@@ -276,29 +281,6 @@ def command_length(
     return jnp.minimum(jnp.maximum(need, lo), hi)
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class PathScore:
-    """One maneuver's prediction as the domain screen and the selection read it.
-
-    A pool has a leading candidate axis C on every field.
-
-    Attributes:
-        t: (J,) s from now, the coarse samples.
-        usv, hrov: (J, 2) m, predicted positions.
-        radius_length: (J,) m, the tether length whose radius scores sample j.
-        tether_score: () m, 40·min_j(m_tet,j − slack_j/2).
-        cost: () m, mean predicted d_xy (the tracking cost).
-    """
-
-    t: jax.Array
-    usv: jax.Array
-    hrov: jax.Array
-    radius_length: jax.Array
-    tether_score: jax.Array
-    cost: jax.Array
-
-
 def predict_score(
     params: Params, obs: Observation, memory: RhMemory, m: Maneuvers, dt: ArrayLike
 ) -> PathScore:
@@ -308,68 +290,6 @@ def predict_score(
     d_xy, d3 = path_distances(obs, usv, hrov)
     length = tether_plan(params, memory.tether_length, d3, dt)
     return score_path(memory, t, usv, hrov, d_xy, d3, length, TETHER_SLACK)
-
-
-def path_distances(obs: Observation, usv: jax.Array, hrov: jax.Array):
-    """d_xy (J,) m and d_UH (J,) m along predicted paths (J, 2), observed depth."""
-    depth = obs.usv_position[2] - obs.hrov_position[2]
-    d_xy = safe_norm(usv - hrov)
-    return d_xy, jnp.sqrt(d_xy**2 + depth**2)
-
-
-def score_path(memory, t, usv, hrov, d_xy, d3, length, slack) -> PathScore:
-    """The :class:`PathScore` of one predicted path and tether schedule.
-
-    ``t`` (J,) s, ``usv`` / ``hrov`` (J, 2) m, ``d_xy`` / ``d3`` / ``length`` (J,) m,
-    ``slack`` m (scalar or (J,)): the tether term is 40·min_j(m_tet,j − slack_j/2),
-    m_tet = L − d_UH as in ``metrics.step_metrics``.
-    """
-    # The metrics take r_disc from L of the previous step. Between two coarse
-    # samples L moves by up to L̇_rel·h, so the radius of sample j is taken from the
-    # longer of L_{j−1} and L_j: never smaller than at any step in between.
-    prev = jnp.concatenate([memory.tether_length[None], length[:-1]])
-    prev = jnp.maximum(prev, length)
-    tether_score = TETHER_SCORE_GAIN * jnp.min(length - d3 - 0.5 * slack)
-    return PathScore(t, usv, hrov, prev, tether_score, jnp.mean(d_xy))
-
-
-def score_pool(
-    config: Config,
-    params: Params,
-    obs: Observation,
-    memory: RhMemory,
-    pool: Maneuvers,
-    dt: ArrayLike,
-    predict=predict_score,
-) -> tuple[jax.Array, PathScore]:
-    """Margins (C,) m of a pool of C maneuvers, and their :class:`PathScore`.
-
-    d_bd and m_tet at each coarse sample are the metrics' (``metrics.step_metrics``
-    with ``planner.tether_radius`` from ``PathScore.radius_length``, against the
-    predicted obstacles); d_bd is computed exactly only where it may be the
-    candidate's minimum and ≤ ``rh_margin_cap`` (``screen.domain_minima``).
-    Margin = min(d_bd,min, tether score), exact where ≤ the cap, above it elsewhere.
-    ``predict(params, obs, memory, m, dt)`` scores one maneuver (default
-    :func:`predict_score`); rh-robust passes its own predictions.
-    """
-    paths = jax.vmap(functools.partial(predict, params, obs, memory, dt=dt))(pool)
-    d_bd_min = domain_minima(config, params, obs, paths, per_obstacle=False)
-    margin = jnp.minimum(jnp.min(d_bd_min, axis=-1), paths.tether_score)
-    return margin, paths
-
-
-def domain_minima(config, params, obs, paths: PathScore, per_obstacle: bool):
-    """(C, N) m, ``screen.domain_minima`` of a pool's paths."""
-    return rh_screen.domain_minima(
-        config,
-        params,
-        obs,
-        paths.t[0],
-        paths.usv,
-        paths.hrov,
-        paths.radius_length,
-        per_obstacle,
-    )
 
 
 def choose(
