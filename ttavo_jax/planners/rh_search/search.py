@@ -43,7 +43,6 @@ from jax.typing import ArrayLike
 from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm, unit
 from ttavo_jax.core.guidance import los_nominal
-from ttavo_jax.core.metrics import step_metrics
 from ttavo_jax.core.types import (
     MODE_EVASIVE,
     MODE_NOMINAL,
@@ -51,15 +50,20 @@ from ttavo_jax.core.types import (
     Observation,
     Params,
 )
-from ttavo_jax.core.vehicles import obstacles_at
 from ttavo_jax.planners.rh_search import refine as rh_refine
+from ttavo_jax.planners.rh_search.score import (
+    PathScore,
+    domain_minima,
+    path_distances,
+    score_path,
+    score_pool,
+)
 
 RH_SAMPLES = 61  # coarse samples over the horizon (step rh_horizon / 60), static
 OFFSET_RADII = (8.0, 15.0, 25.0, 35.0, 50.0, 70.0)  # m, polar grid of offsets
 OFFSET_ANGLES = 16  # directions per radius, in the route frame
 TETHER_SLACK = 0.3  # m, L − d_UH kept where the rates allow
 MARGIN_TOL = 0.25  # m, margins within this of the best tie
-TETHER_SCORE_GAIN = 40.0  # m of margin per m of tether margin (avoid.certificate)
 NEVER = 1e9  # s, "time since the last re-plan" before the first one
 CURRENT_TIME_S = 5.0  # s, low-pass time constant of the current estimate
 CURRENT_MAX = 0.5  # m/s, bound on the current estimate
@@ -277,60 +281,15 @@ def command_length(
     return jnp.minimum(jnp.maximum(need, lo), hi)
 
 
-def predicted_margins(
-    config: Config,
-    params: Params,
-    obs: Observation,
-    memory: RhMemory,
-    m: Maneuvers,
-    dt: ArrayLike,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Score one maneuver (no leading axis): margin (), cost (), d_bd,min (N,) m.
-
-    d_bd and m_tet at each coarse sample use ``metrics.step_metrics`` with
-    ``planner.tether_radius`` (from the longer of L at the previous sample and at
-    this one, see below) and the predicted obstacles.
-    """
+def predict_score(
+    params: Params, obs: Observation, memory: RhMemory, m: Maneuvers, dt: ArrayLike
+) -> PathScore:
+    """rh-search's prediction of one maneuver (no leading axis) as a
+    :class:`PathScore`: kinematic tracking, constant-velocity HROV, ``tether_plan``."""
     t, usv, hrov = predict_path(params, obs, m, memory.current)
     d_xy, d3 = path_distances(obs, usv, hrov)
     length = tether_plan(params, memory.tether_length, d3, dt)
-    return score_path(
-        config, params, obs, memory, t, usv, hrov, d_xy, d3, length, TETHER_SLACK
-    )
-
-
-def path_distances(obs: Observation, usv: jax.Array, hrov: jax.Array):
-    """d_xy (J,) m and d_UH (J,) m along predicted paths (J, 2), observed depth."""
-    depth = obs.usv_position[2] - obs.hrov_position[2]
-    d_xy = safe_norm(usv - hrov)
-    return d_xy, jnp.sqrt(d_xy**2 + depth**2)
-
-
-def score_path(config, params, obs, memory, t, usv, hrov, d_xy, d3, length, slack):
-    """Margin (), cost (), d_bd,min (N,) m of one predicted path and tether schedule.
-
-    ``t`` (J,) s, ``usv`` / ``hrov`` (J, 2) m, ``d_xy`` / ``d3`` / ``length`` (J,) m,
-    ``slack`` m (scalar or (J,)): the tether term is 40·min_j(m_tet,j − slack_j/2).
-    """
-    # The metrics take r_disc from L of the previous step. Between two coarse
-    # samples L moves by up to L̇_rel·h, so the radius of sample j is taken from the
-    # longer of L_{j−1} and L_j: never smaller than at any step in between.
-    prev = jnp.concatenate([memory.tether_length[None], length[:-1]])
-    prev = jnp.maximum(prev, length)
-
-    def at(tj, p, hp, lp, lj, d3j, dxyj):
-        seen = obstacles_at(obs.obstacles, tj)
-        p3 = jnp.concatenate([p, obs.usv_position[2:]])
-        h3 = jnp.concatenate([hp, obs.hrov_position[2:]])
-        o = dataclasses.replace(obs, usv_position=p3, hrov_position=h3, obstacles=seen)
-        r = tether_radius(config, params, o, lp)
-        return step_metrics(p, seen, r, params.hull_radius, lj, d3j, dxyj)
-
-    sm = jax.vmap(at)(t, usv, hrov, prev, length, d3, d_xy)
-    d_bd_min = jnp.min(sm.d_bd, axis=0)  # (N,)
-    tether_score = TETHER_SCORE_GAIN * jnp.min(sm.m_tet - 0.5 * slack)
-    margin = jnp.minimum(jnp.min(d_bd_min), tether_score)
-    return margin, jnp.mean(d_xy), d_bd_min
+    return score_path(memory, t, usv, hrov, d_xy, d3, length, TETHER_SLACK)
 
 
 def choose(
@@ -339,36 +298,33 @@ def choose(
     obs: Observation,
     memory: RhMemory,
     dt: ArrayLike,
-    margins=None,
+    predict=predict_score,
 ) -> tuple[RhMemory, jax.Array, jax.Array]:
     """Re-plan: the new maneuver in ``memory``, best margin (), in-risk mask (N,).
 
-    The fixed candidates are scored, then refined (``rh_refine``) around the best;
-    the selection runs over all of them (index 0 stays the current maneuver).
-    ``margins`` scores one maneuver (``predicted_margins``' signature and outputs;
-    default :func:`predicted_margins`); rh-robust passes its own predictions.
+    The fixed candidates are scored (:func:`score_pool` with ``predict``), then
+    refined (``rh_refine``) around the best; the selection runs over all of them
+    (index 0 stays the current maneuver).
     """
+    score = functools.partial(score_pool, config, params, obs, memory, dt=dt)
+    score = functools.partial(score, predict=predict)
     pool = candidates(obs, memory)
-    score = jax.vmap(
-        functools.partial(
-            margins or predicted_margins, config, params, obs, memory, dt=dt
-        )
-    )
-    margin, cost, d_bd_min = score(pool)
+    margin, paths = score(pool)
     draws = rh_refine.design(margin.dtype)
     for r in range(rh_refine.rounds()):
-        order = rh_refine.rank(margin, cost, params.rh_margin_cap)
+        order = rh_refine.rank(margin, paths.cost, params.rh_margin_cap)
         new = rh_refine.perturb(
             pool, order, r, obs.hrov_position[:2], params.rh_horizon, draws
         )
-        scored = score(new)
-        pool = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), pool, new)
-        margin, cost, d_bd_min = (
-            jnp.concatenate([a, b])
-            for a, b in zip((margin, cost, d_bd_min), scored, strict=True)
+        new_margin, new_paths = score(new)
+        pool, paths = (
+            jax.tree.map(lambda a, b: jnp.concatenate([a, b]), x, y)
+            for x, y in ((pool, new), (paths, new_paths))
         )
+        margin = jnp.concatenate([margin, new_margin])
     capped = jnp.minimum(margin, params.rh_margin_cap)
     best = jnp.max(capped)
+    cost = paths.cost
     switch = jnp.where(jnp.arange(cost.shape[0]) == 0, 0.0, params.rh_switch_cost)
     total = jnp.where(capped >= best - MARGIN_TOL, cost + switch, jnp.inf)
     i = jnp.argmin(total)
@@ -380,7 +336,9 @@ def choose(
         offset2=pool.offset2[i],
         switch_in=pool.switch[i],
     )
-    return chosen, jnp.max(margin), d_bd_min[i] <= params.rh_margin_cap
+    one = jax.tree.map(lambda x: x[i][None], paths)
+    d_bd_min = domain_minima(config, params, obs, one, per_obstacle=True)[0]
+    return chosen, jnp.max(margin), d_bd_min <= params.rh_margin_cap
 
 
 def act(
