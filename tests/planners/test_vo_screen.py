@@ -1,6 +1,6 @@
 """The VO screen of the batch engine (docs/method.md §2, "VO screening").
 
-``vo.endpoint_bounds`` is checked against the dense float64 brute force of
+``geometry.endpoint_bounds`` is checked against the dense float64 brute force of
 tests/reference.py; ``vo.screened_forbidden`` against the exact per-candidate
 decision ``vo.obstacle_forbidden`` (the reference planner's), on random geometry and
 on cases built so that the end-point distance sits within millimetres of the
@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import reference as ref
 
+from ttavo_jax.core import geometry
 from ttavo_jax.core.types import Config, Params
 from ttavo_jax.planners.tta_vo import vo
 
@@ -42,7 +43,7 @@ def test_endpoint_bounds_bracket_the_distance():
     truth = ref.ellipse_signed_distance_dense(p, a, b)
     np.testing.assert_allclose(truth, built, atol=1e-7 * np.max(a))  # construction
     with jax.enable_x64(True):
-        lower, upper = jax.jit(vo.endpoint_bounds)(p[:, 0], p[:, 1], a, b)
+        lower, upper = jax.jit(geometry.endpoint_bounds)(p[:, 0], p[:, 1], a, b)
     lower, upper = np.asarray(lower), np.asarray(upper)
     scale = np.maximum(a, b)
     assert np.all(lower <= truth + 1e-9 * scale)
@@ -59,7 +60,7 @@ def test_endpoint_bounds_float32_within_slack():
     p, a, b = p[keep], a[keep], b[keep]
     truth = ref.ellipse_signed_distance_dense(p, a, b)
     args = (jnp.asarray(x, jnp.float32) for x in (p[:, 0], p[:, 1], a, b))
-    lower, upper = jax.jit(vo.endpoint_bounds)(*args)
+    lower, upper = jax.jit(geometry.endpoint_bounds)(*args)
     slack = vo.SCREEN_SLACK + 1e-5 * np.abs(p).sum(-1)
     assert np.all(np.asarray(lower) <= truth + slack)
     assert np.all(np.asarray(upper) >= truth - slack)

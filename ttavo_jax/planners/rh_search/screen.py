@@ -12,7 +12,7 @@ the one the unscreened search makes.
 The bound is sd_lower − r_upper:
 
 * sd_lower, of the signed distance to D_obs: the support line at a boundary point one
-  Newton step from the radial point (``tta_vo.vo.endpoint_bounds``, valid everywhere);
+  Newton step from the radial point (``geometry.endpoint_bounds``, valid everywhere);
 * r_upper, of every active obstacle's tether radius r_disc,i at the sample: a layer's
   radius is at most |w₁| + s₁ (the exact-mode value, ``envelope.layer_max_distance``);
   over the depth range [−D_max, 0] of the active obstacles' layers w₁ is linear in the
@@ -34,6 +34,7 @@ import jax.numpy as jnp
 
 from ttavo_jax.core.envelope import DEGENERATE_MINOR, tether_radius
 from ttavo_jax.core.geometry import (
+    endpoint_bounds,
     obstacle_semi_axes,
     obstacle_signed_distance,
     safe_sqrt,
@@ -41,7 +42,6 @@ from ttavo_jax.core.geometry import (
 from ttavo_jax.core.metrics import METRIC_ITERATIONS
 from ttavo_jax.core.types import Config, Observation, Obstacles, Params
 from ttavo_jax.core.vehicles import obstacles_at
-from ttavo_jax.planners.tta_vo.vo import endpoint_bounds
 
 SCREEN_TOL = 0.05  # m, far above the float32 round-off of the bounds and the exact d_bd
 BLOCK_SAMPLES = 8  # consecutive samples per unit of compaction (static)

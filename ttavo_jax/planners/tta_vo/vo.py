@@ -32,6 +32,7 @@ from jax.typing import ArrayLike
 from ttavo_jax.core.geometry import (
     ellipse_foot,
     ellipse_signed_distance,
+    endpoint_bounds,
     obstacle_semi_axes,
     safe_norm,
     safe_sqrt,
@@ -113,38 +114,6 @@ def segment_clearance_xy(
     sd_end = ellipse_foot(ex, ey, a, b, iterations, bisections)[0]
     outside_value = jnp.minimum(near_value, sd_end)
     return jnp.where(enters, inside_value, outside_value) - radius
-
-
-def endpoint_bounds(
-    px: ArrayLike, py: ArrayLike, a: ArrayLike, b: ArrayLike
-) -> tuple[jax.Array, jax.Array]:
-    """Cheap lower and upper bounds (…) m of dist(p, D_obs) for p outside the ellipse.
-
-    docs/method.md §2 (VO screening). From the radial point of the ellipse one Newton
-    step on the foot angle gives a boundary point x = (a cos θ, b sin θ) with outward
-    normal n: |p − x| is an upper bound (x ∈ ∂D_obs) and n·(p − x) a lower bound
-    (the support line at x separates p from the convex D_obs). Both are exact at the
-    true foot point; after one step their gap is of second order. No iteration, no
-    transcendental function. Not meaningful for p inside (callers only use it for
-    segments that stay outside).
-    """
-    px, py = jnp.asarray(px), jnp.asarray(py)
-    gx, gy = px / a, py / b
-    rho = safe_sqrt(gx * gx + gy * gy)
-    inv = 1.0 / jnp.where(rho > 0, rho, 1.0)
-    c, s = jnp.where(rho > 0, gx * inv, 1.0), gy * inv
-    k = (a - b) * (a + b)
-    f = k * s * c - a * px * s + b * py * c
-    slope = k * (c * c - s * s) - a * px * c - b * py * s
-    step = jnp.where(slope < 0, -f / jnp.where(slope < 0, slope, -1.0), 0.0)
-    step = jnp.clip(step, -0.5, 0.5)
-    norm = 1.0 / jnp.sqrt(1.0 + step * step)
-    c, s = (c - step * s) * norm, (s + step * c) * norm
-    dx, dy = px - a * c, py - b * s
-    upper = safe_sqrt(dx * dx + dy * dy)
-    nx, ny = c / a, s / b
-    lower = (nx * dx + ny * dy) / jnp.sqrt(nx * nx + ny * ny)
-    return lower, upper
 
 
 def segment_clearance(
