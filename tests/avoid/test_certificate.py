@@ -120,6 +120,7 @@ def test_first_order_certificate_obeys_the_lags():
     verified(encounter(model="first-order"))
 
 
+@pytest.mark.slow
 def test_taut_stage_certifies_what_the_slack_tether_cannot():
     """A 28 m beam: with the 0.3 m tether slack no maneuver is safe (r_tether too
     large while the vessel passes); the taut stage's 0.03 m slack is."""
