@@ -64,8 +64,9 @@ def lags(params: Params) -> tuple[jax.Array, jax.Array, jax.Array]:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class RobustMemory:
-    """rh-search's carry (``rh_search.search.RhMemory``'s fields) plus the estimators.
+class RobustMemory(rh.RhMemory):
+    """rh-search's carry (:class:`~ttavo_jax.planners.rh_search.search.RhMemory`,
+    whose fields come first) plus the estimators.
 
     Attributes (beyond RhMemory's):
         surge: () m/s, the modelled water-relative surge speed.
@@ -74,17 +75,6 @@ class RobustMemory:
         track_p: (N, 4, 4) their covariances.
     """
 
-    tether_length: jax.Array
-    heading_cmd: jax.Array
-    separation_dir: jax.Array
-    offset: jax.Array
-    anchor: jax.Array
-    anchored: jax.Array
-    offset2: jax.Array
-    switch_in: jax.Array
-    velocity_cmd: jax.Array
-    current: jax.Array
-    since_replan: jax.Array
     surge: jax.Array
     heading: jax.Array
     track_x: jax.Array
