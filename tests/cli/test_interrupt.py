@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import os
 import random
+import subprocess
+import sys
 
 import pytest
 from interrupt_harness import Command, check_command
@@ -150,3 +152,29 @@ def test_ctrl_c_at_any_moment(name, tmp_path):
         check_command(
             COMMANDS[name], tmp_path, times, SUITE_MODES[name], retry_early=True
         )
+
+
+# A Ctrl-C that comes after the work is done, during the interpreter's teardown (at
+# 0.8 of a sweep's run on a loaded machine, say). Python's finalization resets the
+# SIGINT handler it installed to SIG_DFL before it frees the modules, so such a
+# signal used to kill the process silently (exit -2, nothing on stderr). The object
+# below sends it from its __del__, which runs while the modules are freed.
+LATE_SIGINT = """
+import os, signal, sys, time
+from ttavo_jax.cli.launch import Guard
+
+class SendsSigintWhenFreed:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+
+keep = SendsSigintWhenFreed()
+Guard().install().finish(0)
+"""
+
+
+def test_ctrl_c_during_teardown_after_the_work_is_done_exits_0():
+    done = subprocess.run(
+        [sys.executable, "-c", LATE_SIGINT], capture_output=True, text=True, timeout=60
+    )
+    assert (done.returncode, done.stderr) == (0, "")

@@ -104,6 +104,10 @@ class Guard:
         """End the command: exit code ``code``, or 130 and one line if interrupted."""
         self.exiting = True
         if not self.requested and code != EXIT_INTERRUPTED:
+            # The work is done. Python's finalization resets a handler it installed
+            # to SIG_DFL (but leaves SIG_IGN), so a Ctrl-C during the teardown would
+            # kill the process silently (exit -2): ignore it instead.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
             sys.exit(code)
         print("interrupted", file=sys.stderr)
         _wait_for_device_work()
