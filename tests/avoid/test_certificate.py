@@ -15,8 +15,7 @@ import pytest
 from certificate_check import check_certificate
 
 from ttavo_jax.avoid.certificate import TAUT_SLACK, TETHER_SLACK, Maneuver
-from ttavo_jax.avoid.classify import AVOIDABLE, certify, classify
-from ttavo_jax.avoid.search import SearchSettings
+from ttavo_jax.avoid.classify import AVOIDABLE, certify
 from ttavo_jax.config.scenario import parse_scenario
 from ttavo_jax.studies.avoid.encounter import avoid_spec, reference_arrays
 
@@ -80,7 +79,7 @@ def verified(doc):
     d_bd, m_tet = check_certificate(arrays, sc, params)
     assert d_bd == pytest.approx(result.d_bd_min, abs=1e-3)
     assert m_tet == pytest.approx(result.m_tet_min, abs=1e-6)
-    return arrays, sim
+    return arrays, sim, result
 
 
 @pytest.mark.slow
@@ -100,7 +99,7 @@ def _offset_zero_unsafe(sim):
 
 
 def test_avoidable_only_by_stepping_aside():
-    arrays, sim = verified(encounter(release_rate=0.0))  # no release allowed
+    arrays, sim, _ = verified(encounter(release_rate=0.0))  # no release allowed
     assert _offset_zero_unsafe(sim)  # riding over the HROV is not safe
     lateral = np.abs(arrays["p_usv"][:, 1] - arrays["p_hrov"][:, 1])
     assert lateral.max() > 8.0
@@ -109,7 +108,7 @@ def test_avoidable_only_by_stepping_aside():
 
 @pytest.mark.slow
 def test_avoidable_only_with_release():
-    arrays, _ = verified(encounter(beam=14.0))
+    arrays, _, _ = verified(encounter(beam=14.0))
     assert arrays["L_tet"].max() > 22.5 + 0.5  # the tether had to be paid out
     _, _, result = classify_doc(encounter(beam=14.0, release_rate=0.0))
     assert result.cls != AVOIDABLE
@@ -125,15 +124,9 @@ def test_taut_stage_certifies_what_the_slack_tether_cannot():
     """A 28 m beam: with the 0.3 m tether slack no maneuver is safe (r_tether too
     large while the vessel passes); the taut stage's 0.03 m slack is."""
     doc = encounter(beam=28.0)
-    spec = parse_scenario(copy.deepcopy(doc), "test.toml")
-    sim, _ = avoid_spec(spec, prove=False)
-    slack = classify(
-        sim.config, sim.params, sim.scenario, sim.n_steps, sim.model, prove=False,
-        settings=SearchSettings(taut=False),
-    )  # fmt: skip
-    assert slack.cls != AVOIDABLE
-    arrays, _ = verified(doc)
-    _, _, result = classify_doc(doc)
+    # Stages 4-6 (the taut stage) run only where stages 1-3 (0.3 m slack) found no
+    # certificate, so a stage >= 4 is that search's failure as well.
+    _, _, result = verified(doc)
     assert result.proof["search_stage"] >= 4
     assert result.proof["maneuver"]["tether_slack_m"] == TAUT_SLACK
     assert result.m_tet_min < TETHER_SLACK / 2
