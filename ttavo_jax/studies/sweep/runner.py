@@ -203,10 +203,7 @@ class ChunkRunner:
             raise
         if self.pool is not None:
             t0 = time.perf_counter()
-            # The compilation in progress finishes; those not started are dropped,
-            # and the classification compiles on demand only the kernels it uses (a
-            # small sweep that certifies everything in stage 1 needs no taut stage).
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool.shutdown(wait=True)  # the compilations for after the runs
             self.after_wait_s = time.perf_counter() - t0
         return [self._group_entry(g) for g in sorted(self.stats)]
 
