@@ -160,7 +160,7 @@ def test_ctrl_c_at_any_moment(name, tmp_path):
 # signal used to kill the process silently (exit -2, nothing on stderr). The object
 # below sends it from its __del__, which runs while the modules are freed.
 LATE_SIGINT = """
-import os, signal, sys, time
+import os, signal, time
 from ttavo_jax.cli.launch import Guard
 
 class SendsSigintWhenFreed:
