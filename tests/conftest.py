@@ -207,16 +207,27 @@ def scenario():
 
 
 # The slowest test files first, so that the two xdist workers (one file each at a
-# time, pyproject addopts) do not end on a long tail of one heavy file.
+# time, pyproject addopts) do not end on a long tail of one heavy file. By their
+# test-seconds in a full run (2026-12-25), heaviest first; xdist keeps this order
+# (``--no-loadscope-reorder``; by default it sorts the files by their number of tests).
 HEAVY_FIRST = (
+    "test_interrupt.py",
     "test_notebooks.py",
+    "test_contract.py",
     "test_sweep.py",
-    "test_tuning.py",
+    "test_certificate.py",
+    "test_sharding.py",
+    "test_proof.py",
+    "test_rh_search.py",
     "test_sweep_avoid.py",
     "test_bench.py",
-    "test_sharding.py",
-    "test_soft.py",
+    "test_tta_vo_planner.py",
+    "test_regression.py",
+    "test_tutorial.py",
+    "test_tuning.py",
     "test_paper.py",
+    "test_classify.py",
+    "test_cache.py",
 )
 
 

@@ -109,7 +109,10 @@ def _steps(config, params, scenario):
     return usv, tether, each, jax.jit(whole)()
 
 
-@pytest.mark.parametrize("planner", ["tta-vo", "basic-vo"])
+# tta-vo's ~20 s (its engine compiles twice) is marked slow; basic-vo stays quick.
+@pytest.mark.parametrize(
+    "planner", [pytest.param("tta-vo", marks=pytest.mark.slow), "basic-vo"]
+)
 def test_batched_step_equals_per_scenario_step(batch, planner):
     config, params, scenario = batch
     with jax.enable_x64(True):

@@ -56,6 +56,9 @@ def _engine_and_reference(
     return config, fast, params, jax.tree.map(np.asarray, traj), metrics, ref
 
 
+# 16 encounters × 300 steps in two rounds: ~35 s of CPU with its compilations, so every
+# test on it is marked slow, as the variants are (CI runs them all; run this file
+# after a change to the engine).
 @pytest.fixture(scope="module")
 def runs():
     return _engine_and_reference(jnp.float64, {})
@@ -99,11 +102,13 @@ def test_setup_is_the_optimised_path(runs):
     assert np.max(np.sum(modes != MODE_NOMINAL, axis=0)) > CAPACITY
 
 
+@pytest.mark.slow
 def test_window_never_overflows(runs):
     *_, metrics, _ = runs
     np.testing.assert_array_equal(np.asarray(metrics.window_overflow_steps), 0)
 
 
+@pytest.mark.slow
 def test_decisions_identical_to_full_grid_plan_step(runs):
     *_, traj, _, ref = runs
     np.testing.assert_array_equal(traj.mode, ref.mode)
@@ -116,6 +121,7 @@ def test_decisions_identical_to_full_grid_plan_step(runs):
     np.testing.assert_array_equal(traj.in_risk, ref.in_risk)
 
 
+@pytest.mark.slow
 def test_reference_forbidden_mask_agrees_on_the_window(runs):
     """Where v_nom was forbidden, the chosen candidate is outside V_forb of the full
     grid, and every admissible candidate lies inside the evaluated window."""

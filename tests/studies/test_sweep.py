@@ -112,6 +112,7 @@ def test_memory_estimate_bounds_the_compiled_chunk(tmp_path):
     assert used <= memory_estimate(sw)["chunk"]
 
 
+@pytest.mark.slow
 def test_existing_output_and_config_hash_refusal(tmp_path, capsys, monkeypatch):
     grid = "[[grid]]\nplanner = 'basic-vo'\n"
     path = tiny(tmp_path, grid, scenarios=2, chunk=4)
@@ -190,6 +191,7 @@ def test_provenance_and_summary(tiny_run):
         assert set(p["failures"]) >= {"domain", "tether", "both", "unsafe"}
 
 
+@pytest.mark.slow
 def test_extra_per_encounter_columns(tiny_run, tmp_path):
     _, _, result = tiny_run
     header, rows = results_columns(result)
@@ -207,6 +209,7 @@ def test_extra_per_encounter_columns(tiny_run, tmp_path):
         results_columns(result, {"avoidability": np.zeros(4)})
 
 
+@pytest.mark.slow
 def test_corrupt_chunks_are_named_and_recomputed(tiny_run, tmp_path, capsys):
     sw, done, _ = tiny_run
     out = tmp_path / "out"
