@@ -12,7 +12,7 @@ import pytest
 from ttavo_jax.avoid.classify import AVOIDABLE, UNAVOIDABLE, UNDECIDED
 from ttavo_jax.config.sweep import load_sweep
 from ttavo_jax.sim import encounters
-from ttavo_jax.studies.avoid.batch import reconcile
+from ttavo_jax.studies.avoid.batch import classify_batch, in_threads, reconcile
 from ttavo_jax.studies.sweep import avoid as sweep_avoid
 from ttavo_jax.studies.sweep.engine import run_sweep
 
@@ -101,6 +101,43 @@ def test_cache_resumes_without_reclassifying(swept, monkeypatch):
     columns, record = sweep_avoid.sweep_avoidability(result, out)
     assert not calls
     assert columns["avoidability"].shape == (2, 6)
+
+
+@pytest.mark.slow
+def test_blocks_on_threads_give_the_bits_of_one_after_the_other(swept):
+    """Three blocks (the first alone, then two at once) on two threads: the classes,
+    margins and arguments of the same blocks one after the other."""
+    result, _ = swept
+    config, params, model = sweep_avoid._point_physical(result.sweep, 0)
+    scen = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] * 3), result.scenarios)
+    n_steps = result.sweep.n_steps
+    runs = [
+        classify_batch(config, params, scen, n_steps, model, threads=t) for t in (2, 1)
+    ]
+    for key in ("cls", "argument", "d_bd_min", "m_tet_min", "done"):
+        np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=key)
+    assert runs[0]["done"].all() and runs[0]["seconds"].min() > 0
+
+
+def test_in_threads_order_errors_and_the_calling_thread():
+    import threading
+
+    caller, seen = threading.get_ident(), []
+
+    def work(x):
+        if x == 3:
+            raise RuntimeError("boom")
+        return x * x, threading.get_ident()
+
+    def finished(x, out, at_once):
+        assert threading.get_ident() == caller  # files are written by the caller only
+        seen.append((x, out[0], at_once))
+
+    in_threads(work, [0, 1, 2], 2, finished)
+    assert seen[0] == (0, 0, 1)  # the first alone (its compilations)
+    assert sorted(seen[1:]) == [(1, 1, 2), (2, 4, 2)]
+    with pytest.raises(RuntimeError, match="boom"):
+        in_threads(work, [0, 1, 2, 3, 4], 2, lambda *a: None)
 
 
 def test_reconcile():

@@ -10,9 +10,11 @@ encounters, so an interrupted sweep resumes where it stopped.
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import io
 import json
+import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,7 @@ PHYSICAL_PARAMS = (
 )
 PHYSICAL_STATIC = ("depth_layers", "boundary_samples", "envelope_mode")
 BLOCK = 50  # encounters per batch of the classification, and between two saves
+MAX_THREADS = 4  # blocks classified at once, at most (default_threads)
 
 
 def physical_key(config: Any, params: Mapping[str, float], model: str) -> str:
@@ -77,22 +80,30 @@ def classify_batch(
     cache: str | Path | None = None,
     digest: str = "",
     progress: Callable[[int], None] | None = None,
+    threads: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Classify B encounters, :data:`BLOCK` at a time (``avoid.many.classify_many``:
     the classes and margins of ``avoid.classify.classify`` per encounter).
+
+    The blocks run on ``threads`` threads at once (docs/avoidability.md, "In
+    sweeps"): the classification's kernels keep about one core busy each, so the
+    machine's other cores would idle. The first block runs alone (its compilations),
+    the others in any order; a block's results do not depend on the thread or the
+    order, so they are the same bits as one block after the other.
 
     Args:
         config, params: the static config and ONE parameter point (no batch axis).
         scenarios: Scenario pytree with a leading axis B (host or device arrays).
         n_steps, model: run length and USV model.
         cache: optional ``.npz`` path holding finished encounters (resumed, and
-            written every ``BLOCK`` encounters, atomically).
+            written after every finished block, atomically, by the calling thread).
         digest: identifies the sweep and setting in the cache.
         progress: called with the number of encounters finished.
+        threads: blocks at once (default :func:`default_threads`).
 
     Returns:
-        ``cls`` (B,) str, ``d_bd_min``, ``m_tet_min``, ``seconds`` (B,) float,
-        ``argument`` (B,) str, ``done`` (B,) bool.
+        ``cls`` (B,) str, ``d_bd_min``, ``m_tet_min``, ``seconds`` (B,) float (s, the
+        encounter's share of the wall time), ``argument`` (B,) str, ``done`` (B,) bool.
     """
     n = int(np.asarray(scenarios.dt).shape[0])
     path = Path(cache) if cache is not None else None
@@ -109,14 +120,17 @@ def classify_batch(
         }
     todo = [i for i in range(n) if not data["done"][i]]
     size = max(1, min(BLOCK, len(todo)))
-    for start in range(0, len(todo), size):
-        block = todo[start : start + size]
+    blocks = [todo[start : start + size] for start in range(0, len(todo), size)]
+
+    def one_block(block: list[int]) -> list[Any]:  # any thread: no file, no state
         rows = block + [block[-1]] * (size - len(block))  # one shape: one compile
         keys = [jax.random.key(i) for i in rows]
-        outcomes = classify_many(
+        return classify_many(
             config, params, take(scenarios, np.asarray(rows)), n_steps, model, keys
         )
-        share = outcomes[0].seconds * len(rows) / len(block)
+
+    def finished(block: list[int], outcomes: list[Any], at_once: int) -> None:
+        share = outcomes[0].seconds * size / len(block) / at_once
         for i, r in zip(block, outcomes, strict=False):
             data["cls"][i], data["argument"][i] = r.cls, r.argument
             data["d_bd_min"][i], data["m_tet_min"][i] = r.d_bd_min, r.m_tet_min
@@ -125,7 +139,46 @@ def classify_batch(
             _save(path, data)
         if progress is not None:
             progress(len(block))
+
+    in_threads(one_block, blocks, threads or default_threads(), finished)
     return data
+
+
+def default_threads() -> int:
+    """Blocks classified at once: one per CPU core, at most :data:`MAX_THREADS`."""
+    return max(1, min(MAX_THREADS, os.cpu_count() or 1))
+
+
+def in_threads(
+    work: Callable[[Any], Any],
+    items: list[Any],
+    threads: int,
+    finished: Callable[[Any, Any, int], None],
+) -> None:
+    """``work(item)`` for every item, the first alone and the rest on ``threads``
+    threads; ``finished(item, result, at_once)`` in the calling thread as each ends.
+
+    A Ctrl-C (or an error) drops the items not started and waits for those in
+    progress (XLA cannot cancel a computation) before it is passed on, so no thread
+    is left running; only the calling thread writes files.
+    """
+    if not items:
+        return
+    finished(items[0], work(items[0]), 1)
+    rest, at_once = items[1:], max(1, min(threads, len(items) - 1))
+    if at_once == 1:
+        for item in rest:
+            finished(item, work(item), 1)
+        return
+    pool = concurrent.futures.ThreadPoolExecutor(at_once, "ttavo-classify")
+    try:
+        futures = {pool.submit(work, item): item for item in rest}
+        for future in concurrent.futures.as_completed(futures):
+            finished(futures[future], future.result(), at_once)
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def reconcile(cls: np.ndarray, planner_safe: np.ndarray) -> tuple[np.ndarray, int, int]:
