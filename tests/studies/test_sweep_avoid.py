@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import threading
 
 import jax
 import numpy as np
@@ -104,12 +105,15 @@ def test_cache_resumes_without_reclassifying(swept, monkeypatch):
 
 
 @pytest.mark.slow
-def test_blocks_on_threads_give_the_bits_of_one_after_the_other(swept):
-    """Three blocks (the first alone, then two at once) on two threads: the classes,
+def test_blocks_on_threads_give_the_bits_of_one_after_the_other(
+    swept, tmp_path, monkeypatch
+):
+    """Four blocks (the first alone, then two at once) on two threads: the classes,
     margins and arguments of the same blocks one after the other."""
     result, _ = swept
+    monkeypatch.setattr("ttavo_jax.studies.avoid.batch.BLOCK", 6)  # the sweep's block
     config, params, model = sweep_avoid._point_physical(result.sweep, 0)
-    scen = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] * 3), result.scenarios)
+    scen = jax.tree.map(lambda x: np.concatenate([np.asarray(x)] * 4), result.scenarios)
     n_steps = result.sweep.n_steps
     runs = [
         classify_batch(config, params, scen, n_steps, model, threads=t) for t in (2, 1)
@@ -118,10 +122,28 @@ def test_blocks_on_threads_give_the_bits_of_one_after_the_other(swept):
         np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=key)
     assert runs[0]["done"].all() and runs[0]["seconds"].min() > 0
 
+    # A Ctrl-C while two blocks run: it waits for the other, keeps it, leaves no
+    # thread behind, and the cache resumes to the same bits.
+    cache, finished = tmp_path / "avoidability_0.npz", []
+
+    def interrupt_after_the_first_block(k):
+        finished.append(k)
+        if len(finished) == 2:  # the first of the two blocks on threads
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        classify_batch(config, params, scen, n_steps, model, cache, "d", threads=2,
+                       progress=interrupt_after_the_first_block)  # fmt: skip
+    assert not [t for t in threading.enumerate() if t.name.startswith("ttavo-classify")]
+    with np.load(cache) as f:  # the one in progress was waited for and kept; the
+        # last was dropped unless a thread had taken it up already
+        assert f["done"].sum() in (18, 24) and finished[:3] == [6, 6, 6]
+    again = classify_batch(config, params, scen, n_steps, model, cache, "d", threads=2)
+    for key in ("cls", "argument", "d_bd_min", "m_tet_min"):
+        np.testing.assert_array_equal(again[key], runs[1][key], err_msg=key)
+
 
 def test_in_threads_order_errors_and_the_calling_thread():
-    import threading
-
     caller, seen = threading.get_ident(), []
 
     def work(x):

@@ -160,7 +160,8 @@ def in_threads(
 
     A Ctrl-C (or an error) drops the items not started and waits for those in
     progress (XLA cannot cancel a computation) before it is passed on, so no thread
-    is left running; only the calling thread writes files.
+    is left running; their results are still passed to ``finished``, so nothing
+    computed is lost. Only the calling thread writes files.
     """
     if not items:
         return
@@ -171,12 +172,17 @@ def in_threads(
             finished(item, work(item), 1)
         return
     pool = concurrent.futures.ThreadPoolExecutor(at_once, "ttavo-classify")
+    futures: dict[Any, Any] = {}
     try:
         futures = {pool.submit(work, item): item for item in rest}
         for future in concurrent.futures.as_completed(futures):
-            finished(futures[future], future.result(), at_once)
+            item = futures.pop(future)
+            finished(item, future.result(), at_once)
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)
+        for future, item in futures.items():  # ended while we waited: keep them
+            if not future.cancelled() and future.exception() is None:
+                finished(item, future.result(), at_once)
         raise
     pool.shutdown(wait=True)
 
