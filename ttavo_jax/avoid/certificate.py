@@ -30,6 +30,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ttavo_jax.core.envelope import tether_radius
 from ttavo_jax.core.geometry import safe_norm, unit
@@ -96,9 +97,9 @@ class Reference:
     L_tet: jax.Array  # (K,) m
 
 
-def _command(scenario: Scenario, params: Params, m: Maneuver, usv, t):
-    """Speed (≤ speed_max) and heading that steer toward the maneuver's target at t."""
-    hrov_p, hrov_v, _ = hrov_at(scenario, t)
+def _command(scenario: Scenario, params: Params, m: Maneuver, usv, t, hrov_p, hrov_v):
+    """Speed (≤ speed_max) and heading that steer toward the maneuver's target at t
+    (the HROV at ``hrov_p``, (3,) m, moving at ``hrov_v``, (2,) m/s)."""
     later = jnp.where(t < m.switch_b, m.offset_b, m.offset_c)
     offset = jnp.where(t < m.switch_time, m.offset_a, later)
     base = jnp.where(m.anchored > 0.5, scenario.usv_position[:2], hrov_p[:2])
@@ -109,28 +110,40 @@ def _command(scenario: Scenario, params: Params, m: Maneuver, usv, t):
     heading = jnp.where(
         safe_norm(water) > 0, jnp.arctan2(water[1], water[0]), usv.heading
     )
-    return speed, heading, hrov_p, hrov_v
+    return speed, heading
+
+
+def hrov_track(
+    scenario: Scenario, n_steps: int
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(K,) s times t_k = k·Δt, (K, 3) m HROV positions and (K, 2) m/s velocities:
+    the same for every maneuver, so a batch of maneuvers shares them."""
+    t = jnp.arange(n_steps).astype(scenario.usv_position.dtype) * scenario.dt
+    hp, hv, _ = jax.vmap(hrov_at, in_axes=(None, 0))(scenario, t)
+    return t, hp, hv
 
 
 def fly(
-    params: Params, scenario: Scenario, m: Maneuver, n_steps: int, model: str
-) -> Reference:
+    params: Params, scenario: Scenario, m: Maneuver, n_steps: int, model: str,
+    track: tuple[jax.Array, jax.Array, jax.Array] | None = None,
+) -> Reference:  # fmt: skip
     """Simulate one maneuver for ``n_steps`` with the scenario's USV model (one scenario).
 
+    ``track``: :func:`hrov_track` of the scenario (computed here if None).
     Returns a :class:`Reference` whose ``L_tet`` is :func:`tether_schedule`'s.
     """
     dt = scenario.dt
     route_dir = first_route_direction(scenario)
-    dtype = scenario.usv_position.dtype
     usv0 = usv_at_rest(scenario.usv_position, jnp.arctan2(route_dir[1], route_dir[0]))
+    t, hp, hv = hrov_track(scenario, n_steps) if track is None else track
 
-    def step(usv, k):
-        t = k.astype(dtype) * dt
-        speed, heading, hrov_p, hrov_v = _command(scenario, params, m, usv, t)
-        rec = (t, usv.position, usv.velocity, hrov_p, hrov_v, speed, heading)
+    def step(usv, x):
+        t_k, hrov_p, hrov_v = x
+        speed, heading = _command(scenario, params, m, usv, t_k, hrov_p, hrov_v)
+        rec = (usv.position, usv.velocity, speed, heading)
         return usv_step(model, usv, speed, heading, scenario), rec
 
-    _, (t, p, v, hp, hv, speed, heading) = jax.lax.scan(step, usv0, jnp.arange(n_steps))
+    _, (p, v, speed, heading) = jax.lax.scan(step, usv0, (t, hp, hv))
     length = tether_schedule(safe_norm(hp - p), params, dt, m.slack_of())
     return Reference(t, p, v, hp, hv, speed, heading, length)
 
@@ -176,46 +189,35 @@ def score(
     ``iterations`` lowers the signed distance's Newton steps for a cheaper search
     (None: the metrics' own count).
     """
-    prev = jnp.concatenate([params.tether_length_nominal[None], ref.L_tet[:-1]])
-    route_dir = jnp.zeros(2, ref.p_usv.dtype)
+    rows, prev = _rows_at(ref, steps, params)
+    return _step_metrics(config, params, scenario, rows, prev, iterations)
 
-    def one(k):
-        true_obs = obstacles_at(scenario.obstacles, ref.t[k])
+
+def _rows_at(ref: Reference, steps, params: Params) -> tuple[Reference, jax.Array]:
+    """The S rows ``steps`` of ``ref``, and (S,) m L_{k−1} at them (L0 at k = 0)."""
+    prev = jnp.concatenate([params.tether_length_nominal[None], ref.L_tet[:-1]])
+    return jax.tree.map(lambda x: x[steps], ref), prev[steps]
+
+
+def _step_metrics(config, params, scenario, rows: Reference, prev, iterations):
+    """:func:`score` of S rows of a reference (leading axis) with their L_{k−1}."""
+    route_dir = jnp.zeros(2, rows.p_usv.dtype)
+    iters = METRIC_ITERATIONS if iterations is None else iterations
+
+    def one(row: Reference, prev_k):
+        true_obs = obstacles_at(scenario.obstacles, row.t)
         obs = Observation(
-            ref.p_usv[k],
-            ref.v_usv[k],
-            ref.p_hrov[k],
-            ref.v_hrov[k],
-            route_dir,
-            true_obs,
+            row.p_usv, row.v_usv, row.p_hrov, row.v_hrov, route_dir, true_obs
         )
-        r = tether_radius(config, params, obs, prev[k])
-        d3 = safe_norm(ref.p_hrov[k] - ref.p_usv[k])
-        dxy = safe_norm(ref.p_hrov[k, :2] - ref.p_usv[k, :2])
-        iters = METRIC_ITERATIONS if iterations is None else iterations
+        r = tether_radius(config, params, obs, prev_k)
+        d3 = safe_norm(row.p_hrov - row.p_usv)
+        dxy = safe_norm(row.p_hrov[:2] - row.p_usv[:2])
         m = step_metrics(
-            ref.p_usv[k, :2],
-            true_obs,
-            r,
-            params.hull_radius,
-            ref.L_tet[k],
-            d3,
-            dxy,
-            iters,
+            row.p_usv[:2], true_obs, r, params.hull_radius, row.L_tet, d3, dxy, iters
         )
         return m.d_bd, m.m_tet, r
 
-    return jax.vmap(one)(steps)
-
-
-def objective(d_bd: jax.Array, m_tet: jax.Array, slack: jax.Array) -> jax.Array:
-    """() m, search score: min(d_bd,min, 40·(m_tet,min − slack/2)); > 0 ⇒ likely safe.
-
-    The tether term caps the score at 20·slack (6 m at the default slack) once the
-    schedule keeps its slack, so that among schedules that work the one with the wider
-    boundary margin wins.
-    """
-    return jnp.minimum(jnp.min(d_bd), 40.0 * (jnp.min(m_tet) - 0.5 * slack))
+    return jax.vmap(one)(rows, prev)
 
 
 def polar_offsets(radii, n_angles: int) -> jax.Array:
@@ -223,6 +225,11 @@ def polar_offsets(radii, n_angles: int) -> jax.Array:
     angles = 2 * jnp.pi * jnp.arange(n_angles) / n_angles
     r = jnp.asarray(radii)[:, None]
     return (r[..., None] * unit(angles)[None]).reshape(-1, 2)
+
+
+COARSE_EVERY = 8  # sample steps per step of the bound (docs/avoidability.md, "Scores")
+SCORE_CHUNK = 16  # maneuvers scored exactly per round of the bounded scoring
+BOUND_SLACK = 0.01  # m, added to the bound's boundary distance (see scores_one)
 
 
 def scores_one(
@@ -234,29 +241,84 @@ def scores_one(
     model: str,
     stride: int,
     iterations: int,
+    top: int,
 ) -> jax.Array:
-    """(C,) search scores of C maneuvers (leading axis) on one scenario.
+    """(C,) search scores of C maneuvers (leading axis) on one scenario: exact for
+    (at least) the ``top`` best, −inf for maneuvers that cannot be among them.
+
+    score = min(d_bd,min, 40·(m_tet,min − slack/2)), > 0 ⇒ likely safe. The tether
+    term caps it at 20·slack (6 m at the default slack) once the schedule keeps its
+    slack, so that among schedules that work the one with the wider boundary margin
+    wins.
 
     The path is simulated at every step; the boundary distance is sampled every
-    ``stride`` steps (and at the last), with ``iterations`` Newton steps.
+    ``stride`` steps (and at the last), with ``iterations`` Newton steps. Every
+    maneuver is first scored at every :data:`COARSE_EVERY`-th sample, an upper bound
+    (a min over fewer steps); then, best bound first, :data:`SCORE_CHUNK` at a time,
+    at the other samples too, until no bound left can reach the ``top`` best scores
+    so far (ties ranked by index, as a stable sort does). So the ``top`` best, in a
+    stable descending sort, are those of scoring every maneuver at every sample, to
+    the bit (docs/avoidability.md, "Scores").
     """
-    steps = jnp.unique(
-        jnp.concatenate([jnp.arange(0, n_steps, stride), jnp.array([n_steps - 1])]),
-        size=(n_steps - 1) // stride + 2,
-        fill_value=n_steps - 1,
-    )
+    steps = np.unique(np.r_[np.arange(0, n_steps, stride), n_steps - 1])
+    coarse = np.unique(np.r_[np.arange(0, steps.size, COARSE_EVERY), steps.size - 1])
+    every = np.arange(steps.size)
+    track = hrov_track(scenario, n_steps)
+
+    def d_min(rows, prev, at):
+        at_rows = jax.tree.map(lambda x: x[at], rows)
+        d_bd, _, _ = _step_metrics(
+            config, params, scenario, at_rows, prev[at], iterations
+        )
+        return jnp.min(d_bd)
 
     def one(m):
-        ref = fly(params, scenario, m, n_steps, model)
-        d_bd, _, _ = score(config, params, scenario, ref, steps, iterations)
+        ref = fly(params, scenario, m, n_steps, model, track)
+        rows, prev = _rows_at(ref, steps, params)
         m_tet = ref.L_tet - safe_norm(ref.p_hrov - ref.p_usv)
-        return objective(d_bd, m_tet, m.slack_of())
+        tether = 40.0 * (jnp.min(m_tet) - 0.5 * m.slack_of())
+        return rows, prev, tether, d_min(rows, prev, coarse)
 
-    return jax.lax.map(one, maneuvers, batch_size=64)
+    rows, prev, tether, d_coarse = jax.lax.map(one, maneuvers, batch_size=64)
+    # The same step can round differently in a batch of another shape (XLA's CPU
+    # code): BOUND_SLACK keeps the bound above the score all the same.
+    bound = jnp.minimum(d_coarse + BOUND_SLACK, tether)
+
+    def exact(idx):
+        sub = jax.tree.map(lambda x: x[idx], (rows, prev))
+        d_all = jax.vmap(lambda r, p: d_min(r, p, every))(*sub)
+        return jnp.minimum(d_all, tether[idx])
+
+    return _exact_top(bound, top, exact)
+
+
+def _exact_top(bound, top: int, exact_of) -> jax.Array:
+    """(C,) exact scores ``exact_of(idx)`` of the maneuvers whose upper ``bound``
+    (C,) may place them among the ``top`` best, best bound first; −inf elsewhere."""
+    n = bound.shape[0]
+    size = SCORE_CHUNK if n % SCORE_CHUNK == 0 else n
+    order = jnp.argsort(-bound)  # stable: ties by index
+    top = min(top, n)
+
+    def more(carry):
+        done, exact = carry[0] * size, carry[1]
+        kth = jnp.argsort(-exact)[top - 1]  # the top-th best so far (stable)
+        nxt = order[jnp.minimum(done, n - 1)]
+        out = (bound[nxt] < exact[kth]) | ((bound[nxt] == exact[kth]) & (nxt > kth))
+        return (done < n) & ~((exact[kth] > -jnp.inf) & out)
+
+    def chunk(carry):
+        c, exact = carry
+        idx = jax.lax.dynamic_slice(order, (c * size,), (size,))
+        return c + 1, exact.at[idx].set(exact_of(idx))
+
+    init = (0, jnp.full(n, -jnp.inf, bound.dtype))
+    return jax.lax.while_loop(more, chunk, init)[1]
 
 
 maneuver_scores = jax.jit(
-    scores_one, static_argnames=("config", "n_steps", "model", "stride", "iterations")
+    scores_one,
+    static_argnames=("config", "n_steps", "model", "stride", "iterations", "top"),
 )
 
 

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax.avoid.many import (
+from ttavo_jax.avoid.batch_kernels import (
     CEM_BATCH,
     CHECK_BATCH,
     _rows,
@@ -19,18 +19,19 @@ from ttavo_jax.avoid.many import (
     _to64,
     cem_batch,
     margins_batch,
-    scores_batch,
 )
+from ttavo_jax.avoid.certificate import maneuver_scores
 from ttavo_jax.avoid.search import DEFAULT_SETTINGS, SearchSettings, base_maneuvers
 
 
 def compile_jobs(
-    config, params, scenarios, n_steps: int, model: str, rows: int,
+    config, params, scenarios, n_steps: int, model: str,
     settings: SearchSettings = DEFAULT_SETTINGS,
 ) -> list:  # fmt: skip
     """Callables, one per kernel, that compile ahead of time (``lower().compile()``,
-    kept in ``jax.jit``'s own cache) what :func:`classify_many` runs on batches of
-    ``rows`` rows of ``scenarios``, e.g. on a thread while something else runs."""
+    kept in ``jax.jit``'s own cache) what :func:`classify_many` runs on rows of
+    ``scenarios`` (every kernel has one shape, whatever the batch), e.g. on a
+    thread while something else runs."""
     from ttavo_jax.avoid import proof
 
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
@@ -42,16 +43,19 @@ def compile_jobs(
     starts = _stack([_take_maneuver(cands, 0)] * CEM_BATCH)
 
     def stage1():
-        sub = _rows(scenarios, [0] * rows)
-        args = (config, params, sub, cands, n_steps, model)
-        scores_batch.lower(*args, settings.stride, settings.iterations).compile()
+        args = (config, params, _rows(scenarios, 0), cands, n_steps, model)
+        top = max(settings.verify_top, settings.cem_starts)
+        maneuver_scores.lower(
+            *args, settings.stride, settings.iterations, top
+        ).compile()
 
     def cem_job(phases):
         def job():
             keys = jnp.stack(
                 [jax.random.fold_in(jax.random.key(0), j) for j in range(CEM_BATCH)]
             )
-            args = (config, params, pairs, starts, keys, n_steps, model)
+            flags = np.ones(CEM_BATCH, bool)
+            args = (config, params, pairs, starts, keys, flags, flags, n_steps, model)
             cem_batch.lower(*args, settings, duration, phases).compile()
 
         return job

@@ -6,7 +6,8 @@ Three stages, each vmapped over a batch of scenarios (one scenario per kernel ca
    the same offsets from the USV's start: "wait" near a point) scored on a coarse time
    grid with a cheaper signed distance;
 2. for scenarios whose best score is not clearly positive, a cross-entropy search over
-   two-phase maneuvers (offset, second offset, switch time), started at the best one;
+   two-phase maneuvers (offset, second offset, switch time), started at the best one,
+   stopping early at a maneuver that is safe at every step (``cem``'s ``stop``);
 3. the best few maneuvers of each scenario flown again and scored at every step with
    the metrics code (``certificate.verify``): the first that is safe is the certificate.
 """
@@ -25,6 +26,7 @@ from ttavo_jax.avoid.certificate import (
     maneuver_scores,
     polar_offsets,
     verify,
+    verify_one,
 )
 from ttavo_jax.core.types import Config, Params, Scenario
 
@@ -107,44 +109,62 @@ def _cem_mean(start: Maneuver, duration, phases: int):
     return jnp.concatenate(mean), jnp.asarray(std, dtype)
 
 
+def _float32_safe(config, params, scenario, m: Maneuver, n_steps, model):
+    """() bool: ``m`` flown and scored at every step is safe (stage 3's float32 test:
+    min d_bd over every slot, inactive ones +inf, and min m_tet both > 0)."""
+    _, d_bd, m_tet, _ = verify_one(config, params, scenario, m, n_steps, model)
+    return (jnp.min(d_bd) > 0) & (jnp.min(m_tet) > 0)
+
+
 def cem(
     config, params, scenario, start: Maneuver, key, n_steps, model, settings, duration,
-    phases: int = 2,
+    phases: int = 2, active=True, stop=False,
 ):  # fmt: skip
-    """Stage 2 for one scenario: (best maneuver, its score) after ``cem_rounds``
-    (``phases`` 3: the taut stage's three-phase search)."""
+    """Stage 2 for one scenario: (best maneuver, its score, stopped) after
+    ``cem_rounds`` (``phases`` 3: the taut stage's three-phase search).
+
+    ``stop`` (traced bool): after a round that raised the best score above 0, fly
+    the best maneuver and score it at every step (stage 3's float32 test); if it is
+    safe, stop there (``stopped`` True; docs/avoidability.md, "Early stop"). Without
+    a stop, the rounds and their bits are those of the full run. ``active`` False
+    runs no round (a padding row of a batch).
+    """
     dtype = start.offset_a.dtype
     mean, std = _cem_mean(start, duration, phases)
-    best, best_score = start, jnp.asarray(-jnp.inf, dtype)
-    for r in range(settings.cem_rounds):
+    # Host arrays (search_one calls this unjitted) would meet tracers in the loop.
+    scenario = jax.tree.map(jnp.asarray, scenario)
+
+    def round_(carry):
+        r, mean, std, best, best_score, _ = carry
         cands, z = _cem_sample(
-            jax.random.fold_in(key, r),
-            mean,
-            std,
-            start,
-            duration,
+            jax.random.fold_in(key, r), mean, std, start, duration,
             settings.cem_population,
-        )
+        )  # fmt: skip
         s = maneuver_scores(
-            config,
-            params,
-            scenario,
-            cands,
-            n_steps,
-            model,
-            settings.stride,
-            settings.iterations,
-        )
+            config, params, scenario, cands, n_steps, model, settings.stride,
+            settings.iterations, settings.cem_elites,
+        )  # fmt: skip
         order = jnp.argsort(-s)
         elite = z[order[: settings.cem_elites]]
         mean, std = elite.mean(0), elite.std(0) + 1e-3
         i = order[0]
         better = s[i] > best_score
-        best = jax.tree.map(
-            lambda a, c, i=i, better=better: jnp.where(better, c[i], a), best, cands
-        )
+        best = jax.tree.map(lambda a, c: jnp.where(better, c[i], a), best, cands)
         best_score = jnp.maximum(best_score, s[i])
-    return best, best_score
+        safe = jax.lax.cond(
+            stop & better & (best_score > 0),
+            lambda m: _float32_safe(config, params, scenario, m, n_steps, model),
+            lambda m: jnp.asarray(False),
+            best,
+        )
+        return r + 1, mean, std, best, best_score, safe
+
+    def more(carry):
+        return active & (carry[0] < settings.cem_rounds) & ~carry[5]
+
+    init = (0, mean, std, start, jnp.asarray(-jnp.inf, dtype), jnp.asarray(False))
+    _, _, _, best, best_score, stopped = jax.lax.while_loop(more, round_, init)
+    return best, best_score, stopped
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,6 +199,7 @@ def search_one(
         model,
         settings.stride,
         settings.iterations,
+        max(settings.verify_top, settings.cem_starts),
     )
     order = np.argsort(-np.asarray(scores), kind="stable")
     tops = [

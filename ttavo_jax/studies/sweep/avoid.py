@@ -122,13 +122,11 @@ def compile_jobs(sweep: Any, scenarios: Any) -> list:
     """Callables that compile ahead what :func:`sweep_avoidability` will run, one
     kernel each, for every physical setting (``avoid.precompile.compile_jobs``)."""
     from ttavo_jax.avoid.precompile import compile_jobs as kernel_jobs
-    from ttavo_jax.studies.avoid.batch import BLOCK
 
     jobs = []
-    rows = min(BLOCK, sweep.scenarios)
     for points in physical_groups(sweep):
         config, params, model = _point_physical(sweep, points[0])
-        jobs += kernel_jobs(config, params, scenarios, sweep.n_steps, model, rows)
+        jobs += kernel_jobs(config, params, scenarios, sweep.n_steps, model)
     return jobs
 
 
