@@ -55,16 +55,21 @@ def test_radius_bounds_bracket_the_tether_radius():
     )
     with jax.enable_x64(True):
         lower, upper = jax.jit(screen.radius_bounds)(
-            params, d_xy, usv[:, 2], hrov[:, 2], length, drafts.max(-1)
+            params,
+            d_xy[:, None],
+            usv[:, 2:],
+            hrov[:, 2:],
+            length[:, None],
+            drafts,  # each obstacle's own layers
         )
         exact_mode = jax.vmap(
             lambda u, h, ln, d: disc_radius(u, h, ln, d, margin, safe, 10, 360, "exact")
         )(usv, hrov, length, drafts)
-    lower, upper = np.asarray(lower)[:, None], np.asarray(upper)[:, None]
+    lower, upper = np.asarray(lower), np.asarray(upper)
     tol = 1e-7  # m, float64 round-off (the bounds are attained)
     assert np.all(lower <= want + tol) and np.all(want <= upper + tol)
     assert np.all(np.asarray(exact_mode) <= upper + tol)
-    assert np.mean(upper - lower) < 10.0  # tight enough to screen (m)
+    assert np.mean(upper - lower) < 1.0  # tight enough to screen (m)
     assert np.any(lower > safe)  # the lower bound is more than r_safe somewhere
 
 

@@ -44,8 +44,7 @@ from ttavo_jax.core.types import Config, Observation, Obstacles, Params
 from ttavo_jax.core.vehicles import obstacles_at
 
 SCREEN_TOL = 0.05  # m, far above the float32 round-off of the bounds and the exact d_bd
-BLOCK_SAMPLES = 8  # consecutive samples per unit of compaction (static)
-EXACT_BLOCKS = 64  # blocks per round of exact evaluation (static)
+EXACT_SHARE = 1 / 32  # share of the triples evaluated exactly per round (static)
 
 
 def radius_bounds(
@@ -54,16 +53,16 @@ def radius_bounds(
     usv_z: jax.Array,
     hrov_z: jax.Array,
     tether_length: jax.Array,
-    draft_max: jax.Array,
+    draft: jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
-    """(…) m lower and upper bounds of ``envelope.tether_radius`` of every obstacle
-    with draft ≤ ``draft_max`` (module docstring).
+    """(…) m lower and upper bounds of ``envelope.tether_radius`` of an obstacle of
+    draft ``draft`` (module docstring).
 
     r_disc depends on the foci only through their horizontal distance ``d_xy`` and
     their heights ``usv_z`` / ``hrov_z`` (m), so the spheroid and its sections
     (``envelope.tether_spheroid`` / ``cross_section``) are written here on scalar
-    components, the HROV on the +x axis of the USV: all arrays broadcast together and
-    vectorise over the candidates and samples. ``tether_length`` (…) m.
+    components, the HROV on the +x axis of the USV: all arrays broadcast together
+    ((C, J) paths against (N, 1, 1) drafts, say) and vectorise. ``tether_length`` m.
     """
     dz = hrov_z - usv_z
     d = jnp.sqrt(d_xy * d_xy + dz * dz)
@@ -80,6 +79,11 @@ def radius_bounds(
     inv_lam = 1.0 / jnp.where(lam > 0, lam, 1.0)
     center_z = (usv_z + hrov_z) / 2
     drift = (a - b) * (a + b) * ez * h * inv_lam  # α₀ per m of ζ
+    section = a * a * b * b * inv_lam  # s₁² per unit of ρ
+    # Computed once per path sample, not once per obstacle (XLA would refuse them).
+    d_xy, inv_lam, drift, section = jax.lax.optimization_barrier(
+        (d_xy, inv_lam, drift, section)
+    )
 
     def offset(z):  # w₁ = (c − p_USV)_xy·e₁ + α₀
         return d_xy / 2 + drift * (z - center_z)
@@ -87,14 +91,16 @@ def radius_bounds(
     def s1(z):  # the section's larger semi-axis at height z, and ρ
         zeta = z - center_z
         rho = 1.0 - zeta * zeta * inv_lam
-        return safe_sqrt(jnp.maximum(rho, 0.0) * a * a * b * b * inv_lam), rho
+        return safe_sqrt(jnp.maximum(rho, 0.0) * section), rho
 
-    widest, _ = s1(jnp.clip(center_z, -draft_max, 0.0))
-    reach = jnp.maximum(jnp.abs(offset(0.0)), jnp.abs(offset(-draft_max))) + widest
-    # Lower: the top layer (z = 0, every obstacle's) at θ = 0, where it is clearly
-    # non-empty: |w₁ + s₁| ≤ its sampled maximum.
-    top, rho_top = s1(0.0)
-    near = jnp.where(rho_top > 1e-3, jnp.abs(offset(0.0) + top), -jnp.inf)
+    widest, _ = s1(jnp.clip(center_z, -draft, 0.0))
+    reach = jnp.maximum(jnp.abs(offset(0.0)), jnp.abs(offset(-draft))) + widest
+    # Lower: the top and the bottom layer (z = 0 and −D) at θ = 0, where they are
+    # clearly non-empty: |w₁ + s₁| ≤ the layer's sampled maximum.
+    near = jnp.full_like(reach, -jnp.inf)
+    for z in (0.0, -draft):
+        layer, rho = s1(z)
+        near = jnp.maximum(near, jnp.where(rho > 1e-3, jnp.abs(offset(z) + layer), -jnp.inf))
     margin, floor = params.sampling_margin, params.usv_safety_radius
     return jnp.maximum(near + margin, floor), jnp.maximum(reach + margin, floor)
 
@@ -118,18 +124,23 @@ def domain_bounds(
     a, b = a[:, None], b[:, None]
     heading = seen.heading.T[:, None]
     cos, sin = jnp.cos(heading), jnp.sin(heading)
-    dx = usv[None, ..., 0] - seen.position[..., 0].T[:, None]  # (N, C, J)
-    dy = usv[None, ..., 1] - seen.position[..., 1].T[:, None]
-    sd_lower, sd_upper = endpoint_bounds(cos * dx + sin * dy, cos * dy - sin * dx, a, b)
-    draft_max = jnp.max(jnp.where(seen.active[0], seen.draft[0], 0.0))
     gap = usv - hrov
+    # Contiguous (C, J) components, made once: read through the (…, 2) layout
+    # inside the (N, C, J) loops, they keep XLA's CPU code from vectorising
+    # (docs/results/performance.md, "rh-search cost, second pass").
+    ux, uy, d_xy = jax.lax.optimization_barrier(
+        (usv[..., 0], usv[..., 1], jnp.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2))
+    )
+    dx = ux[None] - seen.position[..., 0].T[:, None]  # (N, C, J)
+    dy = uy[None] - seen.position[..., 1].T[:, None]
+    sd_lower, sd_upper = endpoint_bounds(cos * dx + sin * dy, cos * dy - sin * dx, a, b)
     r_lower, r_upper = radius_bounds(
         params,
-        jnp.sqrt(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1]),
+        d_xy,
         obs.usv_position[2],
         obs.hrov_position[2],
         radius_length,
-        draft_max,
+        seen.draft[0][:, None, None],  # (N, 1, 1): each obstacle's layers
     )
     return sd_lower - r_upper, sd_upper - r_lower
 
@@ -188,44 +199,57 @@ def domain_minima(
         r = jax.vmap(radius)(p, hp, radius_length[c, j], one.draft)
         return jnp.where(one.active, sd - r, jnp.inf)
 
-    d_exact = _compacted(exact, need)
-    d_bd = jnp.where(need, d_exact, jnp.where(active, bound, jnp.inf))
-    return jnp.min(d_bd, axis=-1).T
+    stand_in = jnp.min(jnp.where(need | ~active, jnp.inf, bound), axis=-1)  # (N, C)
+    return jnp.minimum(stand_in, _exact_minima(exact, need)).T
 
 
-def _compacted(fn, need: jax.Array) -> jax.Array:
-    """(N, C, J) ``fn`` at the triples where ``need`` (N, C, J) bool (+inf elsewhere).
+def _exact_minima(fn, need: jax.Array) -> jax.Array:
+    """(N, C) min over the samples of ``fn`` at the triples where ``need`` (N, C, J)
+    bool (+inf where a pair has none).
 
-    Blocks of ``BLOCK_SAMPLES`` consecutive samples of one (obstacle, candidate) pair
-    are the unit of compaction (a cheap prefix sum over few blocks; most needed
-    triples come in runs): the blocks with a needed triple are gathered in order and
-    evaluated ``EXACT_BLOCKS`` at a time, in as many rounds as there are chunks.
-    ``fn`` maps (K,) flat triple indices to (K,) values.
+    The needed triples are found in order by a binary search in the prefix sum of
+    ``need`` (no scatter over all the triples: XLA's CPU scatter costs more than the
+    exact distances) and evaluated ``exact_chunk`` at a time in a ``while_loop``, in
+    as many rounds as there are chunks; their minima per (obstacle, candidate) pair
+    are the only scatter. ``fn`` maps (K,) flat triple indices to (K,) values.
     """
     n, c, j = need.shape
-    jp = -(-j // BLOCK_SAMPLES) * BLOCK_SAMPLES
-    blocks = jnp.pad(need, ((0, 0), (0, 0), (0, jp - j)))
-    blocks = jnp.any(blocks.reshape(-1, BLOCK_SAMPLES), axis=-1)  # (M,)
-    m = blocks.shape[0]
-    rank = jnp.cumsum(blocks.astype(jnp.int32)) - 1
-    order = jnp.full(m + EXACT_BLOCKS, m, jnp.int32)
-    order = order.at[jnp.where(blocks, rank, m + EXACT_BLOCKS)].set(
-        jnp.arange(m, dtype=jnp.int32), mode="drop"
-    )
-    rounds = (rank[-1] + EXACT_BLOCKS) // EXACT_BLOCKS  # ⌈needed blocks / chunk⌉
-    step = jnp.arange(BLOCK_SAMPLES, dtype=jnp.int32)
+    m = n * c * j
+    chunk = exact_chunk(m)
+    count = _prefix_count(need.reshape(n * c, j)).reshape(-1)  # (m,) nondecreasing
+    rounds = (count[-1] + chunk - 1) // chunk  # ⌈needed triples / chunk⌉
+    k = jnp.arange(1, chunk + 1, dtype=jnp.int32)
 
     def body(state):
         r, out = state
-        block = jax.lax.dynamic_slice(order, (r * EXACT_BLOCKS,), (EXACT_BLOCKS,))
-        sample = (block % (jp // BLOCK_SAMPLES))[:, None] * BLOCK_SAMPLES + step
-        pair = (block // (jp // BLOCK_SAMPLES))[:, None]
-        flat = (pair * j + jnp.minimum(sample, j - 1)).reshape(-1)
-        value = fn(jnp.minimum(flat, n * c * j - 1))
-        keep = ((block < m)[:, None] & (sample < j)).reshape(-1)
-        return r + 1, out.at[jnp.where(keep, flat, n * c * j)].set(value, mode="drop")
+        flat = jnp.searchsorted(count, r * chunk + k, side="left")  # the k-th needed
+        value = fn(jnp.minimum(flat, m - 1)).astype(out.dtype)
+        pair = jnp.where(flat < m, flat // j, n * c)  # n·c: past the last needed
+        return r + 1, out.at[pair].min(value, mode="drop")
 
-    dtype = jax.eval_shape(fn, jnp.zeros(EXACT_BLOCKS, jnp.int32)).dtype
-    start = (jnp.zeros((), jnp.int32), jnp.full(n * c * j, jnp.inf, dtype))
+    dtype = jax.eval_shape(fn, jnp.zeros(chunk, jnp.int32)).dtype
+    start = (jnp.zeros((), jnp.int32), jnp.full(n * c, jnp.inf, dtype))
     out = jax.lax.while_loop(lambda s: s[0] < rounds, body, start)[1]
-    return out.reshape(need.shape)
+    return out.reshape(n, c)
+
+
+def _prefix_count(rows: jax.Array) -> jax.Array:
+    """(R, J) int32, the number of True entries of ``rows`` (R, J) bool up to and
+    including each one, in row-major order: within each row by a product with a
+    triangular matrix (exact: counts ≤ J in float32), across the R rows by a short
+    cumsum. ``jnp.cumsum`` over all R·J entries costs more on XLA's CPU."""
+    j = rows.shape[-1]
+    upto = jnp.arange(j)[:, None] <= jnp.arange(j)[None, :]  # (J, J)
+    within = jnp.dot(
+        rows.astype(jnp.float32),
+        upto.astype(jnp.float32),
+        precision=jax.lax.Precision.HIGHEST,
+    ).astype(jnp.int32)
+    total = within[:, -1]
+    return within + (jnp.cumsum(total) - total)[:, None]
+
+
+def exact_chunk(triples: int) -> int:
+    """Triples per round of exact evaluation: ``EXACT_SHARE`` of ``triples``, in
+    multiples of 64 (static)."""
+    return max(64, -(-int(triples * EXACT_SHARE) // 64) * 64)
