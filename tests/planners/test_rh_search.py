@@ -297,3 +297,39 @@ def test_current_estimate_from_the_observed_velocity():
     t, usv, hrov = rh_search.predict_path(params, obs, m, against)
     late = np.asarray(t) > 30
     np.testing.assert_allclose(np.asarray(usv - hrov)[late], 0.0, atol=0.5)
+
+
+def test_predict_path_is_the_tracking_law_step_by_step(rng):
+    """``predict_path`` (x and y components apart) gives the bits of a scan of
+    ``track_velocity`` on (2,) vectors, for one- and two-phase maneuvers, an anchor
+    and a current."""
+    state = random_states(rng, 1)
+    obs, memory = make_state(state, jnp.float32)
+    obs = jax.tree.map(lambda x: x[0], obs)
+    params = Params.create(jnp.float32)
+    current = jnp.asarray([0.2, -0.3], jnp.float32)
+    memory = rh_search.RhMemory.initial(params, obs.route_direction)
+    pool = rh_search.candidates(obs, memory)
+    pool = dataclasses.replace(
+        pool,
+        offset2=pool.offset2 + 7.0,
+        switch=jnp.linspace(-5.0, 120.0, pool.switch.shape[0], dtype=jnp.float32),
+    )
+
+    def reference(m):
+        h = params.rh_horizon / (rh_search.RH_SAMPLES - 1)
+        t = h * jnp.arange(rh_search.RH_SAMPLES, dtype=jnp.float32)
+        hrov = obs.hrov_position[:2] + t[:, None] * obs.hrov_velocity
+
+        def step(p, inputs):
+            v = rh_search.track_velocity(
+                params, p, inputs[0], obs.hrov_velocity, m, inputs[1], current
+            )
+            return p + h * (v + current), p
+
+        return jax.lax.scan(step, obs.usv_position[:2], (hrov, t))[1]
+
+    got = jax.vmap(lambda m: rh_search.predict_path(params, obs, m, current)[1])
+    got = jax.jit(got)
+    want = jax.jit(jax.vmap(reference))
+    np.testing.assert_array_equal(np.asarray(got(pool)), np.asarray(want(pool)))

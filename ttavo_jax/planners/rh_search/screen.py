@@ -100,7 +100,8 @@ def radius_bounds(
     near = jnp.full_like(reach, -jnp.inf)
     for z in (0.0, -draft):
         layer, rho = s1(z)
-        near = jnp.maximum(near, jnp.where(rho > 1e-3, jnp.abs(offset(z) + layer), -jnp.inf))
+        clear = jnp.where(rho > 1e-3, jnp.abs(offset(z) + layer), -jnp.inf)
+        near = jnp.maximum(near, clear)
     margin, floor = params.sampling_margin, params.usv_safety_radius
     return jnp.maximum(near + margin, floor), jnp.maximum(reach + margin, floor)
 

@@ -232,14 +232,37 @@ def predict_path(
     t = h * jnp.arange(RH_SAMPLES, dtype=dtype)
     hrov = obs.hrov_position[:2] + t[:, None] * obs.hrov_velocity
     current = jnp.broadcast_to(jnp.asarray(current, dtype), (2,))
+    # The tracking law of :func:`track_velocity`, the same operations on separate x
+    # and y components: a (…, 2) carry keeps XLA's CPU code from vectorising over
+    # the candidates (docs/results/performance.md, "rh-search cost, second pass").
+    gain, feed = params.rh_tracking_gain, obs.hrov_velocity
+    split = [
+        (m.anchor[i], m.offset[i], m.offset2[i], feed[i], current[i]) for i in (0, 1)
+    ]
 
     def step(p, inputs):
-        hrov_j, t_j = inputs
-        v = track_velocity(params, p, hrov_j, obs.hrov_velocity, m, t_j, current)
-        return p + h * (v + current), p
+        hrov_x, hrov_y, t_j = inputs
+        second = t_j >= m.switch
+        wait = (m.anchored > 0.5) & ~second
+        desired = []
+        for (anchor, offset, offset2, v_feed, c), p_i, hrov_i in zip(
+            split, p, (hrov_x, hrov_y)
+        ):
+            phase = jnp.where(second, offset2, offset)
+            target = jnp.where(wait, anchor, hrov_i + phase)
+            v_i = jnp.where(wait, 0.0, 1.0) * v_feed
+            desired.append(v_i + gain * (target - p_i) - c)
+        sq = desired[0] * desired[0] + desired[1] * desired[1]
+        speed = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
+        scale = jnp.minimum(1.0, params.speed_max / jnp.maximum(speed, 1e-9))
+        moved = tuple(
+            p_i + h * (d_i * scale + c[4]) for p_i, d_i, c in zip(p, desired, split)
+        )
+        return moved, p
 
-    _, usv = jax.lax.scan(step, obs.usv_position[:2], (hrov, t))
-    return t, usv, hrov
+    start = (obs.usv_position[0], obs.usv_position[1])
+    _, (x, y) = jax.lax.scan(step, start, (hrov[:, 0], hrov[:, 1], t))
+    return t, jnp.stack([x, y], axis=-1), hrov
 
 
 def tether_plan(
