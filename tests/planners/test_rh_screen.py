@@ -1,12 +1,14 @@
 """rh-search's domain screen (planners/rh_search/screen.py, docs/rh_search.md).
 
-* ``screen.radius_bounds`` brackets the paper's sampled tether radius (the float64
-  literal reference of tests/reference.py) and the exact-mode one;
+* ``screen.radius_bounds`` brackets each obstacle's sampled tether radius (the
+  float64 literal reference of tests/reference.py, its own draft's layers) and the
+  exact-mode one, and is tight;
 * ``screen.domain_bounds`` brackets d_bd = sd − r_disc (dense float64 references);
 * ``screen.domain_minima`` gives the full computation's d_bd,min (every triple with
   the metrics' code, as the unscreened search did) where it is ≤ the cap (per
   obstacle) or where it is a candidate's minimum, and stays above them elsewhere, in
-  float32 and float64.
+  float32 and float64;
+* ``screen._prefix_count`` is the running count of the mask the exact stage searches.
 """
 
 from __future__ import annotations
@@ -69,7 +71,7 @@ def test_radius_bounds_bracket_the_tether_radius():
     tol = 1e-7  # m, float64 round-off (the bounds are attained)
     assert np.all(lower <= want + tol) and np.all(want <= upper + tol)
     assert np.all(np.asarray(exact_mode) <= upper + tol)
-    assert np.mean(upper - lower) < 1.0  # tight enough to screen (m)
+    assert np.mean(upper - lower) < 0.1  # m; 1.5 m with the top layer alone below
     assert np.any(lower > safe)  # the lower bound is more than r_safe somewhere
 
 
@@ -213,3 +215,13 @@ def test_screened_minima_equal_the_full_computation(dtype):
             hits += int(low.sum())
             skipped += int(np.sum((row != full) & np.isfinite(full)))
     assert hits > 0 and skipped > 0  # the cases exercise both sides of the screen
+
+
+def test_prefix_count_is_the_cumsum():
+    """``screen._prefix_count`` (row products and a short cumsum) is the running count
+    of a (R, J) mask in row-major order, sparse or dense."""
+    rng = np.random.default_rng(34)
+    for share in (0.0, 0.015, 0.5, 1.0):
+        rows = rng.random((300, 61)) < share
+        got = np.asarray(jax.jit(screen._prefix_count)(jnp.asarray(rows)))
+        np.testing.assert_array_equal(got.reshape(-1), np.cumsum(rows.reshape(-1)))

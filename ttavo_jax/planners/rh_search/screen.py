@@ -13,16 +13,20 @@ The bound is sd_lower − r_upper:
 
 * sd_lower, of the signed distance to D_obs: the support line at a boundary point one
   Newton step from the radial point (``geometry.endpoint_bounds``, valid everywhere);
-* r_upper, of every active obstacle's tether radius r_disc,i at the sample: a layer's
-  radius is at most |w₁| + s₁ (the exact-mode value, ``envelope.layer_max_distance``);
-  over the depth range [−D_max, 0] of the active obstacles' layers w₁ is linear in the
-  depth and s₁ largest nearest the spheroid's centre, so r_upper = max(|w₁(0)|,
-  |w₁(−D_max)|) + s₁(z*) + δ_samp, at least r_safe: three section evaluations per
-  sample instead of N·N_z.
+* r_upper, of obstacle i's tether radius r_disc,i at the sample: a layer's radius is
+  at most |w₁| + s₁ (the exact-mode value, ``envelope.layer_max_distance``); over the
+  depth range [−D_i, 0] of the obstacle's own layers w₁ is linear in the depth and s₁
+  largest nearest the spheroid's centre, so r_upper = max(|w₁(0)|, |w₁(−D_i)|) +
+  s₁(z*) + δ_samp, at least r_safe; the lower bound r_lower is the larger of the top
+  and the bottom layer's values at θ = 0. Three section evaluations per triple instead
+  of N_z; with both end layers the bounds are about as tight as the exact radius (on
+  the benchmark states the same number of triples is left as with the exact r_disc).
 
-The triples left undecided are compacted in blocks of ``BLOCK_SAMPLES`` samples and
-evaluated ``EXACT_BLOCKS`` blocks at a time in a ``while_loop``: as many rounds as the
-scenario needs (under ``vmap``, as many as the batch's most crowded scenario needs).
+The triples left undecided are found by a prefix count of the mask (``_prefix_count``)
+and a binary search in it, and evaluated ``exact_chunk`` triples at a time in a
+``while_loop``: as many rounds as the scenario needs (under ``vmap``, as many as the
+batch's most crowded scenario needs). Only their minima per (obstacle, candidate) pair
+are scattered: a scatter over all the triples cost more than the exact distances.
 """
 
 from __future__ import annotations
@@ -80,7 +84,8 @@ def radius_bounds(
     center_z = (usv_z + hrov_z) / 2
     drift = (a - b) * (a + b) * ez * h * inv_lam  # α₀ per m of ζ
     section = a * a * b * b * inv_lam  # s₁² per unit of ρ
-    # Computed once per path sample, not once per obstacle (XLA would refuse them).
+    # Made once per path sample, so that XLA does not fuse (recompute) them into the
+    # per-obstacle loops (docs/results/performance.md, "rh-search cost, second pass").
     d_xy, inv_lam, drift, section = jax.lax.optimization_barrier(
         (d_xy, inv_lam, drift, section)
     )
@@ -126,9 +131,9 @@ def domain_bounds(
     heading = seen.heading.T[:, None]
     cos, sin = jnp.cos(heading), jnp.sin(heading)
     gap = usv - hrov
-    # Contiguous (C, J) components, made once: read through the (…, 2) layout
-    # inside the (N, C, J) loops, they keep XLA's CPU code from vectorising
-    # (docs/results/performance.md, "rh-search cost, second pass").
+    # Contiguous (C, J) components, made once, so that the (N, C, J) loops do not
+    # read through the (…, 2) layout (docs/results/performance.md, "rh-search cost,
+    # second pass").
     ux, uy, d_xy = jax.lax.optimization_barrier(
         (usv[..., 0], usv[..., 1], jnp.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2))
     )
