@@ -246,7 +246,7 @@ def predict_path(
         wait = (m.anchored > 0.5) & ~second
         desired = []
         for (anchor, offset, offset2, v_feed, c), p_i, hrov_i in zip(
-            split, p, (hrov_x, hrov_y)
+            split, p, (hrov_x, hrov_y), strict=True
         ):
             phase = jnp.where(second, offset2, offset)
             target = jnp.where(wait, anchor, hrov_i + phase)
@@ -256,7 +256,8 @@ def predict_path(
         speed = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
         scale = jnp.minimum(1.0, params.speed_max / jnp.maximum(speed, 1e-9))
         moved = tuple(
-            p_i + h * (d_i * scale + c[4]) for p_i, d_i, c in zip(p, desired, split)
+            p_i + h * (d_i * scale + c[4])
+            for p_i, d_i, c in zip(p, desired, split, strict=True)
         )
         return moved, p
 
