@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ttavo_jax.avoid.certificate import Maneuver, verify_one
+from ttavo_jax.avoid.certificate import verify_one
 from ttavo_jax.avoid.search import cem
 
 CEM_BATCH = 12  # (encounter, run) pairs per stage-2 kernel call
@@ -118,6 +118,7 @@ def certify_batch(config, params, scenarios, maneuvers, n_steps, model):
 
 
 def _rows(tree: Any, rows) -> Any:
+    """Row ``rows`` (an index, or an index list) of every leaf, as host arrays."""
     rows = np.asarray(rows)
     return jax.tree.map(lambda x: np.asarray(x)[rows], tree)
 
@@ -133,10 +134,6 @@ class _Pending:
 
     cands: list[Any]  # Maneuver leaves as host arrays (one maneuver)
     stages: list[int]
-
-
-def _take_maneuver(tree: Any, i: int) -> Maneuver:
-    return jax.tree.map(lambda x: np.asarray(x)[i], tree)
 
 
 def _stack(ms: list[Any]) -> Any:

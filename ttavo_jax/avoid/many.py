@@ -39,7 +39,6 @@ from ttavo_jax.avoid.batch_kernels import (
     _Pending,
     _rows,
     _stack,
-    _take_maneuver,
     cem_batch,
 )
 from ttavo_jax.avoid.certificate import maneuver_scores
@@ -98,9 +97,7 @@ def first_stage(
     for b in range(s.shape[0]):
         order = np.argsort(-s[b], kind="stable")
         top = order[:n_top]
-        pending.append(
-            _Pending([_take_maneuver(cands, i) for i in top], [1] * len(top))
-        )
+        pending.append(_Pending([_rows(cands, i) for i in top], [1] * len(top)))
         low = s[b, order[0]] < settings.accept or taut
         needs_cem[b] = low and settings.cem_rounds > 0
     return pending, needs_cem
@@ -130,7 +127,7 @@ def _cem_runs(
         )  # fmt: skip
         score, stopped = np.asarray(score), np.asarray(stopped)
         for n, pair in enumerate(batch):
-            results[pair] = (_take_maneuver(best, n), float(score[n]), bool(stopped[n]))
+            results[pair] = (_rows(best, n), float(score[n]), bool(stopped[n]))
     return results
 
 

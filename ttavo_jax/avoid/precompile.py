@@ -15,7 +15,6 @@ from ttavo_jax.avoid.batch_kernels import (
     CHECK_BATCH,
     _rows,
     _stack,
-    _take_maneuver,
     _to64,
     cem_batch,
     margins_batch,
@@ -37,10 +36,10 @@ def compile_jobs(
     dt = float(np.asarray(scenarios.dt).reshape(-1)[0])
     duration = float(n_steps) * dt
     cands = base_maneuvers(duration, np.asarray(scenarios.usv_position).dtype)
-    ms = _stack([_take_maneuver(cands, 0)] * CHECK_BATCH)
+    ms = _stack([_rows(cands, 0)] * CHECK_BATCH)
     check = _rows(scenarios, [0] * CHECK_BATCH)
     pairs = _rows(scenarios, [0] * CEM_BATCH)
-    starts = _stack([_take_maneuver(cands, 0)] * CEM_BATCH)
+    starts = _stack([_rows(cands, 0)] * CEM_BATCH)
 
     def stage1():
         args = (config, params, _rows(scenarios, 0), cands, n_steps, model)
